@@ -1,0 +1,116 @@
+"""Inner-outer loop controller, paper Section V-B/C and Theorem 1.
+
+Outer loop: moving path following, eq. (16)-(17) / (35)-(36); attitude set-point
+regulation on SO(3), eq. (25) / (34); inner loop inverting the dynamics, eq. (29) / (33).
+
+The saturation sigma of eq. (16)-(17) is sigma(x) = x / sqrt(1 + |x|^2) (smooth, odd,
+x^T sigma(x) > 0, |sigma| < 1), so the feedback velocity of (16) never exceeds lambda_p.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.frames import vee
+from sim.params import Gains, VehicleParams
+from sim.vehicle import coriolis_vector, damping_diag, restoring
+
+
+def saturate(x: np.ndarray | float) -> np.ndarray | float:
+    """sigma(x) = x / sqrt(1 + |x|^2)."""
+    if isinstance(x, float):
+        return x / math.sqrt(1.0 + x * x)
+    return x / math.sqrt(1.0 + float(x @ x))
+
+
+def saturate_integral(k: float, s: float) -> float:
+    """int_0^s sigma(k u) du = (sqrt(1 + k^2 s^2) - 1) / k, for V_p of eq. (18)."""
+    return (math.sqrt(1.0 + k * k * s * s) - 1.0) / k
+
+
+@dataclass(frozen=True)
+class PathReference:
+    """What the outer loop needs from guidance, in {N}."""
+
+    p_d_n: np.ndarray  # p_d, eq. (11) (plus any transition offset)
+    v_ff_n: np.ndarray  # v_t + R_t (dp_d^t/dgamma gamma_dot_d + S(w_t) p_d^t), eq. (16)
+    dpd_dgamma_n: np.ndarray  # R_t dp_d^t/dgamma; zero when not following a path
+    gamma_dot_d: float  # rad/s
+    gamma_tilde: float  # gamma - gamma_d, eq. (15a), wrapped to [-pi, pi)
+
+
+def position_error(p_n: np.ndarray, R_nb: np.ndarray, p_d_n: np.ndarray) -> np.ndarray:
+    """e_p = R_v^T (p - p_d), eq. (13)."""
+    return R_nb.T @ (p_n - p_d_n)
+
+
+def outer_loop(
+    gains: Gains,
+    ref: PathReference,
+    p_n: np.ndarray,
+    R_nb: np.ndarray,
+    current_hat_n: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """(v_d, e_p, gamma_dot) of eq. (35) and (36), with V_c replaced by its estimate."""
+    e_p = position_error(p_n, R_nb, ref.p_d_n)
+    lam = gains.lambda_p
+    v_d = -lam * saturate((gains.k_p / lam) * e_p) - R_nb.T @ (current_hat_n - ref.v_ff_n)  # (35)
+    coupling = float(e_p @ (R_nb.T @ ref.dpd_dgamma_n))  # e_p^T R_v^T R_t dp_d^t/dgamma
+    gamma_dot = ref.gamma_dot_d - gains.k_gamma * (
+        gains.rho_gamma * saturate(gains.k_gamma_tilde * ref.gamma_tilde) - coupling
+    )  # (36)
+    return v_d, e_p, gamma_dot
+
+
+def path_lyapunov(gains: Gains, e_p: np.ndarray, gamma_tilde: float) -> float:
+    """V_p = e_p^T e_p / 2 + rho int_0^gamma~ sigma(k s) ds.
+
+    Deviation: eq. (18) prints rho/k in front of the integral, but its derivative (19) needs
+    rho alone for the cross terms to cancel with (17); this is the function (19)-(20) use.
+    """
+    return 0.5 * float(e_p @ e_p) + gains.rho_gamma * saturate_integral(
+        gains.k_gamma_tilde, gamma_tilde
+    )
+
+
+def attitude_error(gains: Gains, R_nb: np.ndarray, R_d: np.ndarray) -> tuple[np.ndarray, float]:
+    """(R_e, V_Theta): R_e = R_v^T R_d, eq. (21); V_Theta = tr((I - R_e) Q Q^T), eq. (23)/(26)."""
+    R_e = R_nb.T @ R_d
+    qqt = gains.qqt_matrix
+    return R_e, float(np.trace((np.eye(3) - R_e) @ qqt))
+
+
+def attitude_loop(gains: Gains, R_e: np.ndarray) -> np.ndarray:
+    """omega_d = K_omega S^{-1}(R_e Q Q^T - Q Q^T R_e^T), eq. (25) / (34)."""
+    A = R_e @ gains.qqt_matrix
+    return gains.k_omega * vee(A - A.T)
+
+
+def inner_loop(
+    nominal: VehicleParams,
+    gains: Gains,
+    nu_d: np.ndarray,
+    nu_r_hat: np.ndarray,
+    R_nb: np.ndarray,
+    nu_d_dot: np.ndarray,
+) -> np.ndarray:
+    """tau = -K_d e_d [+ M nu_d_dot] + D(nu_r) nu_d + C(nu_r) nu_r + g(eta), eq. (29) / (33).
+
+    The restoring term g(eta) of the nominal model is added (the paper's (10) has none; the
+    plant does). K_d = kd_bandwidth diag(M): each axis of e_d decays at least at
+    kd_bandwidth + D/M, eq. (31)-(32).
+    """
+    m = nominal.m_diag
+    e_d = nu_r_hat - nu_d
+    tau = (
+        -gains.kd_bandwidth * m * e_d
+        + damping_diag(nominal, nu_r_hat) * nu_d
+        + coriolis_vector(nominal, nu_r_hat)
+        + restoring(nominal, R_nb)
+    )
+    if gains.use_accel_feedforward:
+        tau = tau + m * nu_d_dot
+    return tau

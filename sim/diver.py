@@ -1,0 +1,66 @@
+"""True diver motion: the paper's constant velocity, a wandering swimmer, or scripted legs.
+
+Diver state: p_n (3,) m and v_n (3,) m/s in {N}; `a_n` (3,) m/s^2 is the wandering
+swimmer's correlated acceleration.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.params import DiverMotion, DiverParams
+
+
+@dataclass(frozen=True)
+class DiverState:
+    p_n: np.ndarray
+    v_n: np.ndarray
+    a_n: np.ndarray
+
+    @staticmethod
+    def initial(dp: DiverParams) -> DiverState:
+        return DiverState(np.array(dp.p0_n, float), np.array(dp.v0_n, float), np.zeros(3))
+
+
+def scripted_velocity(dp: DiverParams, t: float) -> np.ndarray | None:
+    """Velocity of the scripted leg active at time t (the last leg holds), or None."""
+    elapsed = 0.0
+    for duration, v_n in dp.legs:
+        elapsed += duration
+        if t < elapsed:
+            return np.array(v_n, float)
+    return np.array(dp.legs[-1][1], float) if dp.legs else None
+
+
+def step_diver(
+    dp: DiverParams, s: DiverState, t: float, dt: float, rng: np.random.Generator
+) -> DiverState:
+    """Advance the diver by dt (exact for constant velocity)."""
+    if dp.motion is DiverMotion.WANDER:
+        return _wander(dp, s, dt, rng)
+    v = s.v_n
+    if dp.motion is DiverMotion.SCRIPTED:
+        scripted = scripted_velocity(dp, t)
+        v = s.v_n if scripted is None else scripted
+    return DiverState(s.p_n + v * dt, v, s.a_n)
+
+
+def _wander(dp: DiverParams, s: DiverState, dt: float, rng: np.random.Generator) -> DiverState:
+    """Smooth random swimmer: Gauss-Markov acceleration (std wander_accel, time constant
+    wander_tau_s), speed capped at speed_max, depth kept in [depth_min, depth_max]."""
+    decay = math.exp(-dt / dp.wander_tau_s)
+    noise = dp.wander_accel * math.sqrt(1.0 - decay * decay)
+    a = decay * s.a_n + noise * rng.standard_normal(3)
+    a[2] *= 0.3  # divers change depth far less than they swim horizontally
+    v = s.v_n + a * dt
+    speed = math.sqrt(v @ v)
+    if speed > dp.speed_max:
+        v *= dp.speed_max / speed
+    p = s.p_n + v * dt
+    if not dp.depth_min <= p[2] <= dp.depth_max:
+        p[2] = min(max(p[2], dp.depth_min), dp.depth_max)
+        v[2], a[2] = 0.0, -a[2]
+    return DiverState(p, v, a)

@@ -1,0 +1,179 @@
+"""Guidance: cooperation modes R1-R3 (paper Section III-A) and the path around the diver.
+
+Target frame {T}: origin at the estimated diver position, axes aligned with {N} (R_t = I,
+w_t = 0: the diver has no attitude of its own, paper Section II-B). The path is the circle
+p_d^t(gamma) = r_safe [cos gamma, sin gamma, 0] in the diver's horizontal plane, and gamma_d
+parameterises its point closest to the mission site p_m (Section VI).
+
+Position modes: FOLLOW (R1, eq. 11-12 with the path), HOLD and GO_TO (R2, a fixed point).
+Heading modes (R3): AUTO (Section VI: along the motion while approaching, then face the
+site), FACE_SITE, FACE_DIVER, ALONG_TRACK. Roll and pitch references are zero.
+
+Transitions are bumpless (beyond the paper): at a mode change the jump between the old and
+the new reference position becomes an offset that decays with time constant blend_time and
+at most at transition_speed, and the heading reference slews at heading_rate_max.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from sim.control import PathReference
+from sim.frames import wrap_angle
+from sim.params import GuidanceParams, HeadingMode, PositionMode
+
+TRANSITION_SPEED = 0.3  # m/s, the fastest a transition offset shrinks
+_MIN_BEARING_DISTANCE = 0.5  # m: closer than this a bearing is not defined; hold heading
+
+
+@dataclass(frozen=True)
+class GuidanceState:
+    position_mode: PositionMode
+    heading_mode: HeadingMode
+    gamma: float  # path parameter, rad (not wrapped)
+    goal_n: np.ndarray  # HOLD / GO_TO point
+    offset_n: np.ndarray  # transition offset added to the reference position
+    psi_ref: float  # slewed heading reference, rad
+    p_d_last_n: np.ndarray  # last reference position, for bumpless switching
+
+
+def circle_point(r: float, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """p_d^t(gamma) and dp_d^t/dgamma of the circular path."""
+    c, s = math.cos(gamma), math.sin(gamma)
+    return np.array([r * c, r * s, 0.0]), np.array([-r * s, r * c, 0.0])
+
+
+def closest_gamma(point_n: np.ndarray, centre_n: np.ndarray, fallback: float) -> float:
+    """gamma of the circle point closest (horizontally) to point_n."""
+    dx, dy = point_n[0] - centre_n[0], point_n[1] - centre_n[1]
+    return math.atan2(dy, dx) if dx * dx + dy * dy > 1e-12 else fallback
+
+
+def site_gamma(
+    site_n: np.ndarray, p_t_n: np.ndarray, v_t_n: np.ndarray, fallback: float
+) -> tuple[float, float]:
+    """(gamma_d, gamma_dot_d): the angle of the site seen from the diver and its rate for
+    a fixed site and a diver moving at v_t (d/dt atan2(dy, dx) with d = p_m - p_t)."""
+    dx, dy = site_n[0] - p_t_n[0], site_n[1] - p_t_n[1]
+    rho2 = dx * dx + dy * dy
+    if rho2 < 1e-6:
+        return fallback, 0.0
+    return math.atan2(dy, dx), (dy * v_t_n[0] - dx * v_t_n[1]) / rho2
+
+
+def initial_guidance(
+    gp: GuidanceParams, p_n: np.ndarray, psi: float, p_t_hat_n: np.ndarray
+) -> GuidanceState:
+    """Start in the configured modes; FOLLOW starts at the closest point of the path
+    (paper Fig. 6, phase 1) with no offset."""
+    gamma = closest_gamma(p_n, p_t_hat_n, 0.0)
+    goal = np.array(gp.site_n, float) if gp.position_mode is PositionMode.GO_TO else p_n.copy()
+    return GuidanceState(gp.position_mode, gp.heading_mode, gamma, goal, np.zeros(3), psi, p_n)
+
+
+def switch_position_mode(
+    gp: GuidanceParams,
+    gs: GuidanceState,
+    mode: PositionMode,
+    p_n: np.ndarray,
+    p_t_hat_n: np.ndarray,
+    goal_n: np.ndarray | None = None,
+) -> GuidanceState:
+    """Change R1/R2 mode; the reference position stays where it was (bumpless)."""
+    gamma = closest_gamma(p_n, p_t_hat_n, gs.gamma)
+    if mode is PositionMode.FOLLOW:
+        new_ref = p_t_hat_n + circle_point(gp.r_safe, gamma)[0]
+        goal = gs.goal_n
+    else:
+        goal = (
+            p_n.copy()
+            if mode is PositionMode.HOLD
+            else np.array(gp.site_n if goal_n is None else goal_n, float)
+        )
+        new_ref = goal
+    offset = gs.p_d_last_n - new_ref
+    return replace(gs, position_mode=mode, gamma=gamma, goal_n=goal, offset_n=offset)
+
+
+def path_reference(
+    gp: GuidanceParams,
+    gs: GuidanceState,
+    site_n: np.ndarray,
+    p_t_hat_n: np.ndarray,
+    v_t_hat_n: np.ndarray,
+) -> tuple[PathReference, np.ndarray]:
+    """(reference for the outer loop, p_d(gamma_d) for display)."""
+    offset_rate = _offset_rate(gp, gs.offset_n)
+    if gs.position_mode is not PositionMode.FOLLOW:
+        ref = PathReference(gs.goal_n + gs.offset_n, offset_rate, np.zeros(3), 0.0, 0.0)
+        return ref, gs.goal_n
+    gamma_d, gamma_dot_d = site_gamma(site_n, p_t_hat_n, v_t_hat_n, gs.gamma)
+    p_t, dp_dgamma = circle_point(gp.r_safe, gs.gamma)
+    p_d = p_t_hat_n + p_t + gs.offset_n  # (11), R_t = I
+    v_ff = v_t_hat_n + dp_dgamma * gamma_dot_d + offset_rate  # (12) at gamma_dot_d, w_t = 0
+    gamma_tilde = wrap_angle(gs.gamma - gamma_d)  # (15a) on the circle
+    ref = PathReference(p_d, v_ff, dp_dgamma, gamma_dot_d, gamma_tilde)
+    return ref, p_t_hat_n + circle_point(gp.r_safe, gamma_d)[0]
+
+
+def _offset_rate(gp: GuidanceParams, offset_n: np.ndarray) -> np.ndarray:
+    """d offset / dt = -offset / blend_time, at most TRANSITION_SPEED in norm."""
+    rate = -offset_n / gp.blend_time
+    speed = math.sqrt(float(rate @ rate))
+    return rate * (TRANSITION_SPEED / speed) if speed > TRANSITION_SPEED else rate
+
+
+def heading_target(
+    gp: GuidanceParams,
+    gs: GuidanceState,
+    p_n: np.ndarray,
+    p_d_n: np.ndarray,
+    v_ground_n: np.ndarray,
+    p_t_hat_n: np.ndarray,
+    site_n: np.ndarray,
+) -> float:
+    """The heading the current R3 mode asks for (before slewing)."""
+    hold = gs.psi_ref
+    if gs.heading_mode is HeadingMode.FACE_SITE:
+        return _bearing(p_n, site_n, hold)
+    if gs.heading_mode is HeadingMode.FACE_DIVER:
+        return _bearing(p_n, p_t_hat_n, hold)
+    if gs.heading_mode is HeadingMode.ALONG_TRACK:
+        moving = math.hypot(v_ground_n[0], v_ground_n[1]) > 0.1
+        return math.atan2(v_ground_n[1], v_ground_n[0]) if moving else hold
+    # AUTO: along the approach when far from p_d, facing the site near it, blended between
+    distance = math.dist(p_n, p_d_n)
+    facing = _bearing(p_n, site_n, hold)
+    approach = _bearing(p_n, p_d_n, facing)
+    w = min(max((distance - gp.near_distance) / gp.near_distance, 0.0), 1.0)
+    return wrap_angle(facing + w * wrap_angle(approach - facing))
+
+
+def _bearing(from_n: np.ndarray, to_n: np.ndarray, fallback: float) -> float:
+    dx, dy = to_n[0] - from_n[0], to_n[1] - from_n[1]
+    if dx * dx + dy * dy < _MIN_BEARING_DISTANCE**2:
+        return fallback
+    return math.atan2(dy, dx)
+
+
+def advance(
+    gp: GuidanceParams,
+    gs: GuidanceState,
+    psi_target: float,
+    gamma_dot: float,
+    p_d_n: np.ndarray,
+    dt: float,
+) -> GuidanceState:
+    """Integrate gamma (eq. 36), slew the heading reference, decay the offset."""
+    max_turn = gp.heading_rate_max * dt
+    turn = min(max(wrap_angle(psi_target - gs.psi_ref), -max_turn), max_turn)
+    return replace(
+        gs,
+        gamma=gs.gamma + gamma_dot * dt,
+        psi_ref=wrap_angle(gs.psi_ref + turn),
+        offset_n=gs.offset_n + _offset_rate(gp, gs.offset_n) * dt,
+        p_d_last_n=p_d_n,
+    )

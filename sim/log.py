@@ -1,0 +1,127 @@
+"""A preallocated, named signal log of `Outputs`, written as CSV or NPZ.
+
+Each column is one scalar signal with its unit; `SIGNALS` is the single table of them.
+Rows are filled in place (no per-step growth), one per `log_every` steps.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sim.loop import Outputs
+from sim.params import HeadingMode, PositionMode
+
+_XYZ = ("x", "y", "z")
+POSITION_MODES = tuple(PositionMode)
+HEADING_MODES = tuple(HeadingMode)
+
+# (column names, unit, getter) in column order
+SIGNALS: tuple[tuple[tuple[str, ...], str, object], ...] = (
+    (("t",), "s", lambda o: o.t),
+    (("x", "y", "z"), "m", lambda o: o.eta[:3]),
+    (("phi", "theta", "psi"), "rad", lambda o: o.eta[3:]),
+    (("u", "v", "w"), "m/s", lambda o: o.nu[:3]),
+    (("p", "q", "r"), "rad/s", lambda o: o.nu[3:]),
+    (tuple(f"diver_{a}" for a in _XYZ), "m", lambda o: o.diver_p),
+    (tuple(f"diver_v{a}" for a in _XYZ), "m/s", lambda o: o.diver_v),
+    (tuple(f"diver_hat_{a}" for a in _XYZ), "m", lambda o: o.diver_p_hat),
+    (tuple(f"diver_hat_v{a}" for a in _XYZ), "m/s", lambda o: o.diver_v_hat),
+    (tuple(f"diver_var_{a}" for a in _XYZ), "m^2", lambda o: o.diver_var[:3]),
+    (tuple(f"diver_var_v{a}" for a in _XYZ), "m^2/s^2", lambda o: o.diver_var[3:]),
+    (tuple(f"p_d_{a}" for a in _XYZ), "m", lambda o: o.p_d),
+    (tuple(f"p_d_site_{a}" for a in _XYZ), "m", lambda o: o.p_d_site),
+    (("gamma", "gamma_d", "gamma_tilde"), "rad", lambda o: (o.gamma, o.gamma_d, o.gamma_tilde)),
+    (("e_p_x", "e_p_y", "e_p_z"), "m", lambda o: o.e_p),
+    (("v_p",), "m^2", lambda o: o.v_p),
+    (("attitude_error", "psi_ref"), "rad", lambda o: (o.attitude_error, o.psi_ref)),
+    (("v_theta",), "1", lambda o: o.v_theta),
+    (("u_d", "v_d", "w_d"), "m/s", lambda o: o.nu_d[:3]),
+    (("p_d_rate", "q_d", "r_d"), "rad/s", lambda o: o.nu_d[3:]),
+    (("tau_X", "tau_Y", "tau_Z"), "N", lambda o: o.tau[:3]),
+    (("tau_K", "tau_M", "tau_N"), "N m", lambda o: o.tau[3:]),
+    (tuple(f"thrust_{i}" for i in range(1, 9)), "N", lambda o: o.thrust),
+    (("saturation",), "1", lambda o: o.saturation),
+    (tuple(f"current_{a}" for a in _XYZ), "m/s", lambda o: o.current),
+    (tuple(f"current_hat_{a}" for a in _XYZ), "m/s", lambda o: o.current_hat),
+    (("range",), "m", lambda o: o.range),
+    (("fix_age",), "s", lambda o: o.fix_age),
+    (("position_mode",), "index", lambda o: POSITION_MODES.index(o.position_mode)),
+    (("heading_mode",), "index", lambda o: HEADING_MODES.index(o.heading_mode)),
+)
+
+COLUMNS: tuple[str, ...] = tuple(name for names, _, _ in SIGNALS for name in names)
+UNITS: tuple[str, ...] = tuple(unit for names, unit, _ in SIGNALS for _ in names)
+INDEX: dict[str, int] = {name: i for i, name in enumerate(COLUMNS)}
+
+
+def row_of(o: Outputs) -> np.ndarray:
+    return np.hstack([get(o) for _, _, get in SIGNALS])
+
+
+@dataclass
+class Log:
+    """Rows of signals; `rows()` holds what has been recorded.
+
+    The array doubles when full, up to `max_rows`; past that the oldest half is dropped
+    (amortised O(1) per row, so a console session can log for hours).
+    """
+
+    data: np.ndarray
+    max_rows: int = 1_000_000
+    n: int = 0
+
+    @staticmethod
+    def with_capacity(rows: int, max_rows: int = 1_000_000) -> Log:
+        return Log(np.full((max(rows, 1), len(COLUMNS)), np.nan), max(rows, max_rows))
+
+    def record(self, o: Outputs) -> None:
+        if self.n == len(self.data):
+            self._make_room()
+        self.data[self.n] = row_of(o)
+        self.n += 1
+
+    def _make_room(self) -> None:
+        if len(self.data) < self.max_rows:
+            grown = np.full((min(2 * len(self.data), self.max_rows), len(COLUMNS)), np.nan)
+            grown[: self.n] = self.data
+            self.data = grown
+        else:
+            keep = self.n // 2
+            self.data[:keep] = self.data[self.n - keep : self.n]
+            self.n = keep
+
+    def rows(self) -> np.ndarray:
+        return self.data[: self.n]
+
+    def column(self, name: str) -> np.ndarray:
+        return self.data[: self.n, INDEX[name]]
+
+    def columns(self, *names: str) -> np.ndarray:
+        return self.data[: self.n, [INDEX[n] for n in names]]
+
+    def csv_text(self) -> str:
+        header = ",".join(f"{c} [{u}]" for c, u in zip(COLUMNS, UNITS, strict=True))
+        buffer = io.StringIO()
+        np.savetxt(buffer, self.rows(), delimiter=",", fmt="%.9g", header=header, comments="")
+        return buffer.getvalue()
+
+    def write_csv(self, path: Path) -> None:
+        _atomic_write(path, self.csv_text().encode())
+
+    def write_npz(self, path: Path) -> None:
+        buffer = io.BytesIO()
+        np.savez_compressed(
+            buffer, columns=np.array(COLUMNS), units=np.array(UNITS), data=self.rows()
+        )
+        _atomic_write(path, buffer.getvalue())
+
+
+def _atomic_write(path: Path, content: bytes) -> None:
+    """Write to a temporary file beside `path`, then rename: never a half-written file."""
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_bytes(content)
+    tmp.replace(path)

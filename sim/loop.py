@@ -1,0 +1,265 @@
+"""The closed loop: `step(state, command, params, rng) -> (state, outputs)`.
+
+Each step runs fixed stages at time t = k dt: apply the command, sense (DVL every step, a
+USBL ping when its timestamp is due, delivery when its acoustic delay has passed), estimate
+(tracker at fix times, current observer every step), guide, control (outer loop (35)-(36),
+attitude (34), inner loop (33), thrust allocation), integrate (RK4 plant, diver, current).
+Outputs describe time t: the state before integration and the signals computed from it.
+
+SimState fields: k (step index), t (s), x (13,) plant state (see sim.vehicle), diver,
+current_n (true V_c), tracker, observer, guidance, next_ping_t (s), pending (USBL events in
+flight), last_event (the last delivered USBL event), tau_applied (6,) the wrench of the
+last step, nu_d_prev (6,), fault (a message once a numerical fault stopped the loop).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from functools import lru_cache
+
+import numpy as np
+
+from sim import commands as cmd
+from sim.control import attitude_error, attitude_loop, inner_loop, outer_loop, path_lyapunov
+from sim.diver import DiverState, step_diver
+from sim.frames import euler_zyx, quat_to_rot, rot_to_quat, rot_zyx
+from sim.guidance import (
+    GuidanceState,
+    advance,
+    heading_target,
+    initial_guidance,
+    path_reference,
+    switch_position_mode,
+)
+from sim.observer import ObserverState, step_observer
+from sim.ocean import initial_current, step_current
+from sim.params import HeadingMode, PositionMode, SimParams
+from sim.sensors import UsblEvent, dvl_velocity, ping
+from sim.tracking import TrackerState, covariance_diag_at, estimate_at, initial_tracker, process_fix
+from sim.vehicle import PlantCoefficients, allocate, rk4_step
+
+_plant = lru_cache(maxsize=64)(PlantCoefficients.of)
+_MAX_SPEED = 20.0  # m/s or rad/s: beyond this the integration has blown up
+
+
+@dataclass(frozen=True)
+class SimState:
+    k: int
+    t: float
+    x: np.ndarray
+    diver: DiverState
+    current_n: np.ndarray
+    tracker: TrackerState
+    observer: ObserverState
+    guidance: GuidanceState
+    next_ping_t: float
+    pending: tuple[UsblEvent, ...]
+    last_event: UsblEvent | None
+    tau_applied: np.ndarray
+    nu_d_prev: np.ndarray
+    fault: str | None = None
+
+
+@dataclass(frozen=True)
+class Outputs:
+    """Signals at time t (all {N} unless the name says body)."""
+
+    t: float
+    eta: np.ndarray  # (6,) x, y, z, phi, theta, psi
+    nu: np.ndarray  # (6,) u, v, w, p, q, r over ground
+    q_nb: np.ndarray  # (4,) attitude quaternion (w, x, y, z)
+    diver_p: np.ndarray
+    diver_v: np.ndarray
+    diver_p_hat: np.ndarray
+    diver_v_hat: np.ndarray
+    diver_var: np.ndarray  # (6,) diagonal of the estimate covariance
+    p_d: np.ndarray  # reference position p_d(gamma)
+    p_d_site: np.ndarray  # p_d(gamma_d), the path point closest to the site (or the goal)
+    gamma: float
+    gamma_d: float
+    gamma_tilde: float
+    e_p: np.ndarray  # (3,) body, eq. (13)
+    v_p: float  # V_p, eq. (18)
+    attitude_error: float  # angle of R_e, rad
+    v_theta: float  # V_Theta, eq. (26)
+    psi_ref: float
+    nu_d: np.ndarray  # (6,) outer-loop velocity reference (relative to water)
+    tau: np.ndarray  # (6,) applied wrench
+    thrust: np.ndarray  # (8,) thruster forces, N
+    saturation: float  # allocation ratio; > 1 means saturated
+    current: np.ndarray  # true V_c
+    current_hat: np.ndarray
+    range: float  # AUV to true diver, m
+    position_mode: PositionMode
+    heading_mode: HeadingMode
+    fix_age: float  # s since the last accepted fix
+    new_fix: np.ndarray | None  # a USBL fix delivered in this step, if any
+
+
+def init_state(params: SimParams, rng: np.random.Generator) -> SimState:
+    """The state at t = 0. The tracker starts at a first fix around the true diver position
+    with zero velocity (paper Section VI)."""
+    eta0, nu0 = np.array(params.initial.eta0, float), np.array(params.initial.nu0, float)
+    R_nb = rot_zyx(*eta0[3:])
+    current = initial_current(params.current)
+    nu_r0 = nu0.copy()
+    nu_r0[:3] -= R_nb.T @ current  # the vehicle starts with nu0 over ground
+    x = np.concatenate((eta0[:3], rot_to_quat(R_nb), nu_r0))
+    diver = DiverState.initial(params.diver)
+    z0 = diver.p_n + params.sensors.sigma_xyz * rng.standard_normal(3)
+    tracker = initial_tracker(params.filter, z0, 0.0)
+    guidance = initial_guidance(params.guidance, eta0[:3], eta0[5], tracker.x[:3])
+    observer = ObserverState(nu0[:3].copy(), np.zeros(3))  # the current is unknown
+    return SimState(
+        0,
+        0.0,
+        x,
+        diver,
+        current,
+        tracker,
+        observer,
+        guidance,
+        params.sensors.period_s,
+        (),
+        None,
+        np.zeros(6),
+        np.zeros(6),
+    )
+
+
+def apply_command(state: SimState, command: cmd.Command, params: SimParams) -> SimState:
+    """Apply one typed command; called by `step` before its stages."""
+    g = state.guidance
+    if isinstance(command, cmd.DiverGesture):
+        return apply_command(state, cmd.GESTURE_COMMANDS[command.gesture], params)
+    if isinstance(command, cmd.SetHeadingMode):
+        return replace(state, guidance=replace(g, heading_mode=command.mode))
+    if isinstance(command, cmd.SetPositionMode):
+        p_t_hat, _ = estimate_at(state.tracker, state.t)
+        goal = None if command.goal_n is None else np.array(command.goal_n, float)
+        g = switch_position_mode(params.guidance, g, command.mode, state.x[:3], p_t_hat, goal)
+        return replace(state, guidance=g)
+    if isinstance(command, cmd.MoveDiver):
+        diver = replace(state.diver, p_n=np.array(command.p_n, float))
+        return replace(state, diver=diver)
+    if isinstance(command, cmd.SetDiverVelocity):
+        diver = replace(state.diver, v_n=np.array(command.v_n, float), a_n=np.zeros(3))
+        return replace(state, diver=diver)
+    raise TypeError(f"unknown command {command!r}")
+
+
+def step(
+    state: SimState, command: cmd.Command | None, params: SimParams, rng: np.random.Generator
+) -> tuple[SimState, Outputs]:
+    """Advance the closed loop by one dt. After a numerical fault the state no longer moves."""
+    if command is not None:
+        state = apply_command(state, command, params)
+    s, t, dt = state, state.t, params.dt
+    x = s.x
+    R_nb = quat_to_rot(x[3:7])
+    nu_r, omega = x[7:13], x[10:13]
+    v_ground_b = nu_r[:3] + R_nb.T @ s.current_n
+
+    # sense
+    dvl = dvl_velocity(params.sensors, v_ground_b, rng)
+    pending, next_ping = s.pending, s.next_ping_t
+    if t >= next_ping - 1e-9:
+        pending += (ping(params.sensors, next_ping, x[:3], R_nb, s.diver.p_n, rng),)
+        next_ping += params.sensors.period_s
+    delivered = [e for e in pending if e.t_arrival <= t + 1e-9]
+    pending = tuple(e for e in pending if e.t_arrival > t + 1e-9)
+
+    # estimate
+    tracker = s.tracker
+    new_fix = None
+    for event in delivered:
+        if event.t_meas >= tracker.t:  # a fix older than the estimate arrived too late
+            tracker = process_fix(params.filter, tracker, event.t_meas, event.z_n)
+            new_fix = event.z_n if event.z_n is not None else new_fix
+    observer = step_observer(
+        params.nominal, params.gains, s.observer, dvl, omega, R_nb, s.tau_applied, dt
+    )
+    p_t_hat, v_t_hat = estimate_at(tracker, t)
+
+    # guide
+    gp = params.guidance
+    ref, p_d_site = path_reference(gp, s.guidance, params.site, p_t_hat, v_t_hat)
+    v_ground_n = R_nb @ dvl
+    psi_target = heading_target(gp, s.guidance, x[:3], ref.p_d_n, v_ground_n, p_t_hat, params.site)
+    R_d = rot_zyx(0.0, 0.0, s.guidance.psi_ref)
+
+    # control
+    v_d, e_p, gamma_dot = outer_loop(params.gains, ref, x[:3], R_nb, observer.current_hat_n)
+    if s.guidance.position_mode is not PositionMode.FOLLOW:
+        gamma_dot = 0.0
+    R_e, v_theta = attitude_error(params.gains, R_nb, R_d)
+    nu_d = np.concatenate((v_d, attitude_loop(params.gains, R_e)))
+    nu_r_hat = np.concatenate((dvl - R_nb.T @ observer.current_hat_n, omega))
+    nu_d_dot = (nu_d - s.nu_d_prev) / dt if s.k > 0 else np.zeros(6)
+    tau_cmd = inner_loop(params.nominal, params.gains, nu_d, nu_r_hat, R_nb, nu_d_dot)
+    thrust, tau, ratio = allocate(params.vehicle, tau_cmd)
+
+    # integrate
+    x_next = rk4_step(_plant(params.vehicle), x, tau, s.current_n, dt)
+    guidance = advance(gp, s.guidance, psi_target, gamma_dot, ref.p_d_n, dt)
+    next_state = SimState(
+        s.k + 1,
+        (s.k + 1) * dt,
+        x_next,
+        step_diver(params.diver, s.diver, t, dt, rng),
+        step_current(params.current, s.current_n, dt, rng),
+        tracker,
+        observer,
+        guidance,
+        next_ping,
+        pending,
+        delivered[-1] if delivered else s.last_event,
+        tau,
+        nu_d,
+        _fault(x_next),
+    )
+    if next_state.fault is not None:
+        next_state = replace(state, fault=next_state.fault)
+    gamma_d = s.guidance.gamma - ref.gamma_tilde
+    outputs = Outputs(
+        t=t,
+        eta=np.concatenate((x[:3], euler_zyx(R_nb))),
+        nu=np.concatenate((v_ground_b, omega)),
+        q_nb=x[3:7],
+        diver_p=s.diver.p_n,
+        diver_v=s.diver.v_n,
+        diver_p_hat=p_t_hat,
+        diver_v_hat=v_t_hat,
+        diver_var=covariance_diag_at(params.filter, tracker, t),
+        p_d=ref.p_d_n,
+        p_d_site=p_d_site,
+        gamma=s.guidance.gamma,
+        gamma_d=gamma_d,
+        gamma_tilde=ref.gamma_tilde,
+        e_p=e_p,
+        v_p=path_lyapunov(params.gains, e_p, ref.gamma_tilde),
+        attitude_error=math.acos(min(1.0, max(-1.0, (np.trace(R_e) - 1.0) / 2.0))),
+        v_theta=v_theta,
+        psi_ref=s.guidance.psi_ref,
+        nu_d=nu_d,
+        tau=tau,
+        thrust=thrust,
+        saturation=ratio,
+        current=s.current_n,
+        current_hat=observer.current_hat_n,
+        range=math.dist(x[:3], s.diver.p_n),
+        position_mode=s.guidance.position_mode,
+        heading_mode=s.guidance.heading_mode,
+        fix_age=t - tracker.t_last_fix,
+        new_fix=new_fix,
+    )
+    return next_state, outputs
+
+
+def _fault(x: np.ndarray) -> str | None:
+    if not np.all(np.isfinite(x)):
+        return "numerical fault: the vehicle state is not finite"
+    if float(np.max(np.abs(x[7:13]))) > _MAX_SPEED:
+        return f"numerical fault: vehicle speed above {_MAX_SPEED:g} (integration unstable)"
+    return None

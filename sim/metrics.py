@@ -1,0 +1,59 @@
+"""Figures of merit of a run, computed from its log (paper Section VI, Fig. 7)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sim.log import Log
+from sim.params import SimParams
+
+CONVERGED_BAND_M = 0.25  # |range - r_safe| that counts as having converged
+
+
+def metrics(log: Log, params: SimParams) -> dict[str, float]:
+    t = log.column("t")
+    r_safe = params.guidance.r_safe
+    range_error = log.column("range") - r_safe
+    inside = np.flatnonzero(np.abs(range_error) <= CONVERGED_BAND_M)
+    converged = inside[0] if inside.size else len(t)
+    after = slice(converged, None)
+    e_after = range_error[after]
+    pos = log.columns("x", "y")
+    site = params.site
+    psi = log.column("psi")
+    bearing = np.arctan2(site[1] - pos[:, 1], site[0] - pos[:, 0])
+    heading_error = np.abs((psi - bearing + np.pi) % (2 * np.pi) - np.pi)
+    diver_err = log.columns("diver_hat_x", "diver_hat_y", "diver_hat_z") - log.columns(
+        "diver_x", "diver_y", "diver_z"
+    )
+    diver_v_err = log.columns("diver_hat_vx", "diver_hat_vy", "diver_hat_vz") - log.columns(
+        "diver_vx", "diver_vy", "diver_vz"
+    )
+    current_err = log.columns("current_hat_x", "current_hat_y", "current_hat_z") - log.columns(
+        "current_x", "current_y", "current_z"
+    )
+    roll_pitch = np.abs(log.columns("phi", "theta"))[after]
+
+    def rms(a: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(np.sum(a * a, axis=-1)))) if a.size else math.nan
+
+    def finite(values: np.ndarray, f) -> float:
+        return float(f(values)) if values.size else math.nan
+
+    return {
+        "duration_s": float(t[-1]) if t.size else 0.0,
+        "r_safe_m": r_safe,
+        "convergence_time_s": float(t[converged]) if converged < len(t) else math.nan,
+        "range_mean_m": finite(e_after, np.mean) + r_safe,
+        "range_max_abs_error_m": finite(np.abs(e_after), np.max),
+        "range_rmse_m": rms(e_after[:, None]),
+        "heading_error_to_site_final_deg": math.degrees(heading_error[-1]),
+        "heading_error_to_site_mean_deg": math.degrees(finite(heading_error[after], np.mean)),
+        "roll_pitch_max_deg": math.degrees(finite(roll_pitch, np.max)),
+        "current_estimate_error_final_mps": float(np.linalg.norm(current_err[-1])),
+        "diver_position_rmse_m": rms(diver_err),
+        "diver_velocity_rmse_mps": rms(diver_v_err),
+        "thruster_saturation_fraction": float(np.mean(log.column("saturation") > 1.0)),
+    }

@@ -1,0 +1,315 @@
+"""Frozen parameter types of the simulation, with their units and bounds.
+
+These dataclasses are what `sim.loop.step` reads. Each field carries its unit and allowed
+range as pydantic metadata, so `sim.config` validates scenario files, CLI flags and browser
+values against this one source (plain construction in code does not validate).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from enum import Enum
+from functools import cached_property
+from typing import Annotated
+
+import numpy as np
+from pydantic import ConfigDict, Field
+
+
+def _params(cls):
+    """A frozen dataclass that rejects unknown fields when pydantic validates it."""
+    cls.__pydantic_config__ = ConfigDict(extra="forbid")
+    return dataclass(frozen=True)(cls)
+
+
+def _in(lo: float, hi: float, doc: str) -> Field:
+    """Field metadata: a closed range [lo, hi] and a description that gives the unit."""
+    return Field(ge=lo, le=hi, description=doc, allow_inf_nan=False)
+
+
+Coord = Annotated[float, _in(-1e4, 1e4, "m")]
+Vec3 = tuple[Coord, Coord, Coord]
+Speed = Annotated[float, _in(-3.0, 3.0, "m/s")]
+Velocity3 = tuple[Speed, Speed, Speed]
+Coef = Annotated[float, _in(0.0, 1e4, "SI units of the coefficient")]
+Coef3 = tuple[Coef, Coef, Coef]
+Coef6 = tuple[Coef, Coef, Coef, Coef, Coef, Coef]
+Offset = Annotated[float, _in(-1.0, 1.0, "m, in {B}")]
+
+
+def _frozen(a) -> np.ndarray:
+    out = np.array(a, dtype=float)
+    out.setflags(write=False)
+    return out
+
+
+@_params
+class VehicleParams:
+    """Fossen 6-DOF model coefficients (positive entries of M_A and D) and thruster layout.
+
+    Defaults: BlueROV2 Heavy, von Benzon et al., J. Mar. Sci. Eng. 10(12):1898, 2022,
+    Table A1; thruster geometry and T200 limits from the ISR/DSOR bluerov_heavy config
+    (shared/design/MODEL.md).
+    """
+
+    mass: Annotated[float, _in(1.0, 1000.0, "kg")] = 13.5
+    volume: Annotated[float, _in(1e-4, 1.0, "m^3 displaced")] = 0.0134
+    rho: Annotated[float, _in(990.0, 1050.0, "kg/m^3 water density")] = 1025.0
+    gravity: Annotated[float, _in(9.7, 9.9, "m/s^2 (9.82 in the source paper)")] = 9.82
+    r_g: tuple[Offset, Offset, Offset] = (0.0, 0.0, 0.0)  # centre of gravity in {B}
+    r_b: tuple[Offset, Offset, Offset] = (0.0, 0.0, -0.01)  # centre of buoyancy in {B}
+    inertia: Coef3 = (0.26, 0.23, 0.37)  # kg m^2, Ix, Iy, Iz
+    added_mass: Coef6 = (6.36, 7.12, 18.68, 0.189, 0.135, 0.222)  # kg, kg m^2
+    d_lin: Coef6 = (13.7, 0.0, 33.0, 0.0, 0.8, 0.0)  # N s/m, N m s
+    d_quad: Coef6 = (141.0, 217.0, 190.0, 1.19, 0.47, 1.50)  # N s^2/m^2, N m s^2
+    thruster_max_n: Annotated[float, _in(1.0, 500.0, "N, forward thrust limit")] = 28.8
+    thruster_min_n: Annotated[float, _in(-500.0, -1.0, "N, reverse thrust limit")] = -24.9
+
+    @cached_property
+    def weight(self) -> float:
+        return self.mass * self.gravity  # W = m g
+
+    @cached_property
+    def buoyancy(self) -> float:
+        return self.rho * self.gravity * self.volume  # B = rho g V
+
+    @cached_property
+    def m_diag(self) -> np.ndarray:
+        """Diagonal of M = M_RB + M_A (r_g = 0 makes M_RB diagonal)."""
+        rb = (self.mass, self.mass, self.mass, *self.inertia)
+        return _frozen(np.add(rb, self.added_mass))
+
+    @cached_property
+    def m_inv(self) -> np.ndarray:
+        return _frozen(1.0 / self.m_diag)
+
+    @cached_property
+    def thruster_positions(self) -> np.ndarray:
+        """(8, 3) thruster positions in {B}, m: 4 horizontal then 4 vertical."""
+        return _frozen(
+            [
+                [0.1355, -0.1, 0.0725],
+                [0.1355, 0.1, 0.0725],
+                [-0.1475, -0.1, 0.0725],
+                [-0.1475, 0.1, 0.0725],
+                [0.12, -0.22, 0.005],
+                [0.12, 0.22, 0.005],
+                [-0.12, -0.22, 0.005],
+                [-0.12, 0.22, 0.005],
+            ]
+        )
+
+    @cached_property
+    def thruster_directions(self) -> np.ndarray:
+        """(8, 3) unit thrust directions in {B}: vectored horizontals at 45 deg, vertical
+        heave. This layout gives the per-axis wrench limits of MODEL.md (N about 17 N m)."""
+        c = 1.0 / np.sqrt(2.0)
+        return _frozen(
+            [
+                [c, c, 0.0],
+                [c, -c, 0.0],
+                [c, -c, 0.0],
+                [c, c, 0.0],
+                [0.0, 0.0, -1.0],
+                [0.0, 0.0, -1.0],
+                [0.0, 0.0, -1.0],
+                [0.0, 0.0, -1.0],
+            ]
+        )
+
+    @cached_property
+    def allocation(self) -> np.ndarray:
+        """(6, 8) B with tau = B f: force d_i and moment r_i x d_i per thruster."""
+        d = self.thruster_directions
+        return _frozen(np.vstack([d.T, np.cross(self.thruster_positions, d).T]))
+
+    @cached_property
+    def allocation_pinv(self) -> np.ndarray:
+        return _frozen(np.linalg.pinv(self.allocation))
+
+    def perturbed(self, error: float, rng: np.random.Generator) -> VehicleParams:
+        """Nominal model for the controller: each inertia, added-mass and damping coefficient
+        scaled by (1 +- error), the sign drawn at random.
+
+        The net buoyancy B - W is scaled the same way (the volume absorbs it) rather than
+        W and B separately: a trimmed vehicle knows its net buoyancy (2 N here) far better
+        than 10 % of its 134 N buoyancy.
+        """
+
+        def scale(values):
+            values = np.atleast_1d(np.asarray(values, dtype=float))
+            signs = rng.choice((-1.0, 1.0), size=values.shape)
+            return tuple(float(v) for v in values * (1.0 + error * signs))
+
+        mass = scale(self.mass)[0]
+        net_buoyancy = scale(self.buoyancy - self.weight)[0]
+        volume = (mass * self.gravity + net_buoyancy) / (self.rho * self.gravity)
+        return replace(
+            self,
+            mass=mass,
+            volume=volume,
+            inertia=scale(self.inertia),
+            added_mass=scale(self.added_mass),
+            d_lin=scale(self.d_lin),
+            d_quad=scale(self.d_quad),
+        )
+
+
+Qqt = Annotated[float, _in(0.1, 10.0, "diag entry of Q Q^T")]
+
+
+@_params
+class Gains:
+    """Controller and observer gains (the paper gives none; see README, "Tuning")."""
+
+    lambda_p: Annotated[float, _in(0.05, 2.0, "m/s, bound of the feedback velocity (16)")] = 0.5
+    k_p: Annotated[float, _in(0.01, 5.0, "1/s, position gain (16)")] = 0.4
+    k_gamma: Annotated[float, _in(0.0, 10.0, "path-parameter gain (17)")] = 1.0
+    rho_gamma: Annotated[float, _in(0.0, 2.0, "rad/s, bound of the gamma correction (17)")] = 0.15
+    k_gamma_tilde: Annotated[float, _in(0.01, 10.0, "1/rad, (17)")] = 1.0
+    qqt: tuple[Qqt, Qqt, Qqt] = (1.0, 1.5, 2.0)  # distinct values: Assumption 1
+    k_omega: Annotated[float, _in(0.01, 5.0, "1/s, K_omega = k_omega I (25)")] = 0.6
+    kd_bandwidth: Annotated[float, _in(0.1, 20.0, "1/s, K_d = kd_bandwidth M_nominal (29)")] = 3.0
+    use_accel_feedforward: bool = False  # the M nu_d_dot term of (29); (33) omits it
+    observer_l1: Annotated[float, _in(0.01, 20.0, "1/s, observer velocity gain")] = 2.0
+    observer_l2: Annotated[float, _in(0.0, 5.0, "1/s, observer current gain")] = 0.1
+
+    @cached_property
+    def qqt_matrix(self) -> np.ndarray:
+        return _frozen(np.diag(self.qqt))
+
+
+class PositionMode(str, Enum):
+    """R1 and R2 of the cooperation architecture (paper, Section III-A)."""
+
+    FOLLOW = "follow"  # R1: moving path following on the circle around the diver
+    HOLD = "hold"  # R2: station-keep where the vehicle was when commanded
+    GO_TO = "go_to"  # R2: position at a given point (the mission site by default)
+
+
+class HeadingMode(str, Enum):
+    """R3: orientation independent of position."""
+
+    AUTO = "auto"  # paper Section VI: along the motion while approaching, then face the site
+    FACE_SITE = "face_site"
+    FACE_DIVER = "face_diver"
+    ALONG_TRACK = "along_track"
+
+
+@_params
+class GuidanceParams:
+    r_safe: Annotated[float, _in(1.0, 20.0, "m, radius of the circle around the diver")] = 4.0
+    site_n: Vec3 = (30.0, 10.0, 20.0)  # m, mission site p_m in {N}
+    position_mode: PositionMode = PositionMode.FOLLOW  # at start
+    heading_mode: HeadingMode = HeadingMode.AUTO  # at start
+    near_distance: Annotated[float, _in(0.1, 20.0, "m, AUTO faces the site below")] = 2.0
+    blend_time: Annotated[float, _in(0.1, 60.0, "s, bumpless mode transition")] = 4.0
+    heading_rate_max: Annotated[float, _in(0.01, 2.0, "rad/s, heading slew")] = 0.3
+    alarm_close_margin: Annotated[float, _in(0.0, 10.0, "m, too close below r_safe - it")] = 1.0
+    alarm_far_m: Annotated[float, _in(1.0, 500.0, "m, too far beyond it")] = 15.0
+    alarm_contact_lost_s: Annotated[float, _in(0.5, 600.0, "s without an accepted fix")] = 5.0
+
+
+class UsblModel(str, Enum):
+    PAPER = "paper"  # i.i.d. Gaussian per axis every Ts (Section VI)
+    REALISTIC = "realistic"  # range/bearing/elevation noise, blind cone, dropouts, delay
+
+
+@_params
+class SensorParams:
+    """USBL fixes of the diver and the DVL bottom-lock velocity (MODEL.md, USBL)."""
+
+    usbl_model: UsblModel = UsblModel.PAPER
+    period_s: Annotated[float, _in(0.1, 10.0, "s, Ts between fixes")] = 1.0
+    sigma_xyz: Annotated[float, _in(0.0, 10.0, "m, paper model noise per axis")] = 0.4
+    sigma_range_m: Annotated[float, _in(0.0, 5.0, "m, realistic range noise floor")] = 0.05
+    sigma_range_frac: Annotated[float, _in(0.0, 0.1, "range noise per m of range")] = 0.001
+    sigma_angle_deg: Annotated[float, _in(0.0, 20.0, "deg, bearing/elevation noise")] = 1.0
+    horizontal_inflation: Annotated[float, _in(1.0, 10.0, "angle noise x at horizon")] = 3.0
+    blind_cone_deg: Annotated[float, _in(0.0, 90.0, "deg, half-angle above the array")] = 30.0
+    dropout_prob: Annotated[float, _in(0.0, 1.0, "probability a fix is lost")] = 0.05
+    max_range_m: Annotated[float, _in(1.0, 5000.0, "m")] = 500.0
+    sound_speed: Annotated[float, _in(1400.0, 1600.0, "m/s")] = 1500.0
+    dvl_sigma: Annotated[float, _in(0.0, 0.5, "m/s, DVL velocity noise")] = 0.0
+
+
+@_params
+class FilterParams:
+    sigma_q: Annotated[float, _in(1e-4, 10.0, "m/s^2, acceleration std (7)")] = 0.1
+    r_diag: tuple[
+        Annotated[float, _in(1e-4, 100.0, "m^2")],
+        Annotated[float, _in(1e-4, 100.0, "m^2")],
+        Annotated[float, _in(1e-4, 100.0, "m^2")],
+    ] = (0.1, 0.1, 0.1)  # eq. (8): variances on the diagonal
+    gate_chi2: Annotated[float, _in(1.0, 1e6, "Mahalanobis^2 gate")] = 16.27  # chi2(3) 99.9 %
+    p0_pos: Annotated[float, _in(1e-4, 1e4, "m^2 initial position variance")] = 1.0
+    p0_vel: Annotated[float, _in(1e-4, 100.0, "(m/s)^2 initial velocity variance")] = 0.25
+
+
+class DiverMotion(str, Enum):
+    CONSTANT = "constant"
+    WANDER = "wander"
+    SCRIPTED = "scripted"
+
+
+Leg = tuple[Annotated[float, _in(0.0, 1e5, "s, leg duration")], Velocity3]
+
+
+@_params
+class DiverParams:
+    p0_n: Vec3 = (5.0, 5.0, 20.0)  # m
+    v0_n: Velocity3 = (0.1, 0.1, 0.0)  # m/s
+    motion: DiverMotion = DiverMotion.CONSTANT
+    wander_accel: Annotated[float, _in(0.0, 1.0, "m/s^2, random acceleration std")] = 0.02
+    wander_tau_s: Annotated[float, _in(0.1, 1000.0, "s, its correlation time")] = 20.0
+    speed_max: Annotated[float, _in(0.0, 3.0, "m/s")] = 0.5
+    depth_min: Annotated[float, _in(0.0, 1e4, "m")] = 2.0
+    depth_max: Annotated[float, _in(0.0, 1e4, "m")] = 40.0
+    legs: tuple[Leg, ...] = ()  # scripted: (duration, v_n) in order, the last one holds
+
+
+@_params
+class CurrentParams:
+    v_n: Velocity3 = (0.15, -0.1, 0.0)  # m/s, mean current V_c in {N}
+    varying: bool = False
+    sigma: Annotated[float, _in(0.0, 1.0, "m/s, Gauss-Markov stationary std")] = 0.02
+    tau_s: Annotated[float, _in(1.0, 1e5, "s, correlation time")] = 120.0
+
+
+Angle = Annotated[float, _in(-7.0, 7.0, "rad")]
+Rate = Annotated[float, _in(-2.0, 2.0, "rad/s")]
+
+
+@_params
+class InitialState:
+    eta0: tuple[Coord, Coord, Coord, Angle, Angle, Angle] = (15.0, 15.0, 30.0, 0.0, 0.0, 0.0)
+    nu0: tuple[Speed, Speed, Speed, Rate, Rate, Rate] = (0.0,) * 6
+
+
+@_params
+class SimParams:
+    """Everything `step` needs. `vehicle` is the plant; `nominal` is what the controller and
+    observer know: the plant perturbed by `model_error`, drawn from `seed`."""
+
+    dt: Annotated[float, _in(0.001, 0.05, "s, integration and control step")] = 0.01
+    duration: Annotated[float, _in(0.1, 36000.0, "s, length of `run`")] = 200.0
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1, description="random seed")] = 0
+    log_every: Annotated[int, Field(ge=1, le=1000, description="steps per logged row")] = 10
+    model_error: Annotated[float, _in(0.0, 0.5, "fraction, nominal model error")] = 0.1
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    gains: Gains = field(default_factory=Gains)
+    guidance: GuidanceParams = field(default_factory=GuidanceParams)
+    sensors: SensorParams = field(default_factory=SensorParams)
+    filter: FilterParams = field(default_factory=FilterParams)
+    diver: DiverParams = field(default_factory=DiverParams)
+    current: CurrentParams = field(default_factory=CurrentParams)
+    initial: InitialState = field(default_factory=InitialState)
+
+    @cached_property
+    def nominal(self) -> VehicleParams:
+        rng = np.random.default_rng([self.seed, 7])  # its own stream: same seed, same model
+        return self.vehicle.perturbed(self.model_error, rng)
+
+    @cached_property
+    def site(self) -> np.ndarray:
+        return _frozen(self.guidance.site_n)

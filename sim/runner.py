@@ -1,0 +1,36 @@
+"""`run`: a whole scenario, headless, into a `Log`."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from sim.log import Log
+from sim.loop import init_state, step
+from sim.params import SimParams
+
+
+class SimulationFault(RuntimeError):
+    pass
+
+
+def run(params: SimParams, progress: Callable[[float], None] | None = None) -> Log:
+    """Run `params.duration` seconds from `init_state`; the same params give the same bits.
+
+    `progress(fraction)` is called about every 1 % of the run.
+    """
+    rng = np.random.default_rng(params.seed)
+    n_steps = int(round(params.duration / params.dt))
+    log = Log.with_capacity(n_steps // params.log_every + 1)
+    state = init_state(params, rng)
+    report_every = max(n_steps // 100, 1)
+    for k in range(n_steps):
+        state, outputs = step(state, None, params, rng)
+        if k % params.log_every == 0:
+            log.record(outputs)
+        if state.fault is not None:
+            raise SimulationFault(f"t = {outputs.t:.2f} s: {state.fault}")
+        if progress is not None and k % report_every == 0:
+            progress(k / n_steps)
+    return log

@@ -1,0 +1,205 @@
+"""The 6-DOF vehicle, paper eq. (9)-(10), in Fossen's notation (Fossen 2011, ch. 6-8).
+
+Plant state x (13,):
+    x[0:3]   p_n    position in {N}, m
+    x[3:7]   q_nb   unit quaternion (w, x, y, z) of R_nb
+    x[7:10]  v_r    body linear velocity relative to the water, m/s
+    x[10:13] omega  body angular velocity, rad/s
+
+The current V_c (inertial, irrotational) enters through eq. (9a). Beyond the paper's eq. (10),
+the plant includes the restoring forces g(eta) (the BlueROV2 is 2 N buoyant); the inner loop
+compensates the nominal g.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.frames import cross, skew
+from sim.params import VehicleParams
+
+STATE_SIZE = 13
+
+
+def coriolis_vector(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
+    """C(nu_r) nu_r for a diagonal M (r_g = 0), C = C_RB + C_A in skew form.
+
+    C nu = [w x (M_v v); v x (M_v v) + w x (M_w w)] (m v x v = 0 lets M_v stand for A_v).
+    """
+    m = vp.m_diag
+    v, w = nu_r[:3], nu_r[3:]
+    mv = m[:3] * v
+    return np.concatenate((cross(w, mv), cross(v, mv) + cross(w, m[3:] * w)))
+
+
+def coriolis_matrix(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
+    """C(nu_r) = C_RB + C_A as a matrix (Fossen 2011 eq. 6.43 and 6.55), general r_g.
+
+    An independent route to `coriolis_vector`, used by the tests.
+    """
+    m = vp.mass
+    r_g = np.asarray(vp.r_g)
+    v, w = nu_r[:3], nu_r[3:]
+    inertia = np.diag(vp.inertia) - m * skew(r_g) @ skew(r_g)
+    c_rb = np.zeros((6, 6))
+    c_rb[:3, 3:] = -m * skew(v) - m * skew(w) @ skew(r_g)
+    c_rb[3:, :3] = -m * skew(v) + m * skew(r_g) @ skew(w)
+    c_rb[3:, 3:] = -skew(inertia @ w)
+    a = np.asarray(vp.added_mass)
+    a1, a2 = a[:3] * v, a[3:] * w
+    c_a = np.zeros((6, 6))
+    c_a[:3, 3:] = -skew(a1)
+    c_a[3:, :3] = -skew(a1)
+    c_a[3:, 3:] = -skew(a2)
+    return c_rb + c_a
+
+
+def damping_diag(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
+    """Diagonal of D(nu_r) = diag(d_lin) + diag(d_quad) |nu_r|."""
+    return np.asarray(vp.d_lin) + np.asarray(vp.d_quad) * np.abs(nu_r)
+
+
+def damping_vector(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
+    """D(nu_r) nu_r."""
+    return damping_diag(vp, nu_r) * nu_r
+
+
+def restoring(vp: VehicleParams, R_nb: np.ndarray) -> np.ndarray:
+    """g(eta): minus the body wrench of weight at r_g and buoyancy at r_b (Fossen eq. 4.6)."""
+    down_b = R_nb[2]  # R_nb^T e_z: the {N} down axis in {B}
+    f_g = vp.weight * down_b
+    f_b = -vp.buoyancy * down_b
+    moment = cross(np.asarray(vp.r_g), f_g) + cross(np.asarray(vp.r_b), f_b)
+    return -np.concatenate((f_g + f_b, moment))
+
+
+@dataclass(frozen=True)
+class PlantCoefficients:
+    """The plant's coefficients as plain floats, for the scalar fast path of `derivative`."""
+
+    m: tuple[float, ...]
+    m_inv: tuple[float, ...]
+    d_lin: tuple[float, ...]
+    d_quad: tuple[float, ...]
+    net_weight: float  # W - B, N
+    moment_arm: tuple[float, float, float]  # W r_g - B r_b, N m
+
+    @staticmethod
+    def of(vp: VehicleParams) -> PlantCoefficients:
+        arm = vp.weight * np.asarray(vp.r_g) - vp.buoyancy * np.asarray(vp.r_b)
+        return PlantCoefficients(
+            m=tuple(vp.m_diag.tolist()),
+            m_inv=tuple(vp.m_inv.tolist()),
+            d_lin=tuple(float(d) for d in vp.d_lin),
+            d_quad=tuple(float(d) for d in vp.d_quad),
+            net_weight=vp.weight - vp.buoyancy,
+            moment_arm=tuple(arm.tolist()),
+        )
+
+
+def derivative(
+    pc: PlantCoefficients, x: list[float], tau: list[float], current_n: list[float]
+) -> list[float]:
+    """dx/dt of the plant, eq. (9a), (9b) (body form) and (10) plus g(eta).
+
+    Written out in floats: on 13 numbers this is about 5x faster than numpy. The tests check
+    it against `coriolis_matrix`, `damping_vector` and `restoring`.
+    """
+    px, py, pz, qw, qx, qy, qz, u, v, w, p, q, r = x
+    m1, m2, m3, m4, m5, m6 = pc.m
+    # R_nb from the quaternion
+    r00 = 1 - 2 * (qy * qy + qz * qz)
+    r01 = 2 * (qx * qy - qw * qz)
+    r02 = 2 * (qx * qz + qw * qy)
+    r10 = 2 * (qx * qy + qw * qz)
+    r11 = 1 - 2 * (qx * qx + qz * qz)
+    r12 = 2 * (qy * qz - qw * qx)
+    r20 = 2 * (qx * qz - qw * qy)
+    r21 = 2 * (qy * qz + qw * qx)
+    r22 = 1 - 2 * (qx * qx + qy * qy)
+    # (9a): p_dot = R v_r + V_c
+    dpx = r00 * u + r01 * v + r02 * w + current_n[0]
+    dpy = r10 * u + r11 * v + r12 * w + current_n[1]
+    dpz = r20 * u + r21 * v + r22 * w + current_n[2]
+    # (9b): q_dot = q (x) (0, omega) / 2
+    dqw = 0.5 * (-qx * p - qy * q - qz * r)
+    dqx = 0.5 * (qw * p + qy * r - qz * q)
+    dqy = 0.5 * (qw * q + qz * p - qx * r)
+    dqz = 0.5 * (qw * r + qx * q - qy * p)
+    # C(nu_r) nu_r = [w x (M_v v); v x (M_v v) + w x (M_w w)]
+    a1, a2, a3 = m1 * u, m2 * v, m3 * w
+    b1, b2, b3 = m4 * p, m5 * q, m6 * r
+    c1 = q * a3 - r * a2
+    c2 = r * a1 - p * a3
+    c3 = p * a2 - q * a1
+    c4 = v * a3 - w * a2 + q * b3 - r * b2
+    c5 = w * a1 - u * a3 + r * b1 - p * b3
+    c6 = u * a2 - v * a1 + p * b2 - q * b1
+    # D(nu_r) nu_r
+    dl, dq = pc.d_lin, pc.d_quad
+    # g(eta) = -[(W - B) R^T e_z; (W r_g - B r_b) x R^T e_z]
+    nw = pc.net_weight
+    gx, gy, gz = pc.moment_arm
+    g1, g2, g3 = -nw * r20, -nw * r21, -nw * r22
+    g4 = -(gy * r22 - gz * r21)
+    g5 = -(gz * r20 - gx * r22)
+    g6 = -(gx * r21 - gy * r20)
+    mi = pc.m_inv
+    return [
+        dpx,
+        dpy,
+        dpz,
+        dqw,
+        dqx,
+        dqy,
+        dqz,
+        mi[0] * (tau[0] - c1 - (dl[0] + dq[0] * abs(u)) * u - g1),  # (10)
+        mi[1] * (tau[1] - c2 - (dl[1] + dq[1] * abs(v)) * v - g2),
+        mi[2] * (tau[2] - c3 - (dl[2] + dq[2] * abs(w)) * w - g3),
+        mi[3] * (tau[3] - c4 - (dl[3] + dq[3] * abs(p)) * p - g4),
+        mi[4] * (tau[4] - c5 - (dl[4] + dq[4] * abs(q)) * q - g5),
+        mi[5] * (tau[5] - c6 - (dl[5] + dq[5] * abs(r)) * r - g6),
+    ]
+
+
+def rk4_step(
+    pc: PlantCoefficients, x: np.ndarray, tau: np.ndarray, current_n: np.ndarray, dt: float
+) -> np.ndarray:
+    """One classical Runge-Kutta step with tau and V_c held; the quaternion is renormalised
+    so that R_nb stays in SO(3)."""
+    x0, t, c = x.tolist(), tau.tolist(), current_n.tolist()
+    h = 0.5 * dt
+    k1 = derivative(pc, x0, t, c)
+    k2 = derivative(pc, [a + h * b for a, b in zip(x0, k1, strict=True)], t, c)
+    k3 = derivative(pc, [a + h * b for a, b in zip(x0, k2, strict=True)], t, c)
+    k4 = derivative(pc, [a + dt * b for a, b in zip(x0, k3, strict=True)], t, c)
+    s = dt / 6.0
+    x1 = np.array(
+        [
+            a + s * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+            for a, b1, b2, b3, b4 in zip(x0, k1, k2, k3, k4, strict=True)
+        ]
+    )
+    x1[3:7] /= np.sqrt(x1[3:7] @ x1[3:7])
+    return x1
+
+
+def allocate(vp: VehicleParams, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Thrust allocation: f = B^+ tau, scaled down uniformly when any thruster would pass
+    its limit (the wrench keeps its direction).
+
+    Returns (thruster forces f (8,), applied wrench B f (6,), saturation ratio >= 0 where
+    a value above 1 means the command was scaled by 1/ratio).
+    """
+    f = vp.allocation_pinv @ tau
+    ratio = float(max(np.max(f) / vp.thruster_max_n, np.min(f) / vp.thruster_min_n, 0.0))
+    if ratio > 1.0:
+        f = f / ratio
+    return f, vp.allocation @ f, ratio
+
+
+def kinetic_energy(vp: VehicleParams, nu_r: np.ndarray) -> float:
+    """T = nu_r^T M nu_r / 2."""
+    return 0.5 * float(nu_r @ (vp.m_diag * nu_r))
