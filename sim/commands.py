@@ -20,12 +20,12 @@ caller validates a new `SimParams` with `sim.config` and passes it to the next s
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 from sim.params import HeadingMode, PositionMode, Vec3, Velocity3
 
 
-class Gesture(str, Enum):
+class Gesture(StrEnum):
     FOLLOW_ME = "follow_me"
     STAY = "stay"
     GO_TO_SITE = "go_to_site"

@@ -8,7 +8,7 @@ values against this one source (plain construction in code does not validate).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from enum import Enum
+from enum import StrEnum
 from functools import cached_property
 from typing import Annotated
 
@@ -179,7 +179,7 @@ class Gains:
         return _frozen(np.diag(self.qqt))
 
 
-class PositionMode(str, Enum):
+class PositionMode(StrEnum):
     """R1 and R2 of the cooperation architecture (paper, Section III-A)."""
 
     FOLLOW = "follow"  # R1: moving path following on the circle around the diver
@@ -187,7 +187,7 @@ class PositionMode(str, Enum):
     GO_TO = "go_to"  # R2: position at a given point (the mission site by default)
 
 
-class HeadingMode(str, Enum):
+class HeadingMode(StrEnum):
     """R3: orientation independent of position."""
 
     AUTO = "auto"  # paper Section VI: along the motion while approaching, then face the site
@@ -210,7 +210,7 @@ class GuidanceParams:
     alarm_contact_lost_s: Annotated[float, _in(0.5, 600.0, "s without an accepted fix")] = 5.0
 
 
-class UsblModel(str, Enum):
+class UsblModel(StrEnum):
     PAPER = "paper"  # i.i.d. Gaussian per axis every Ts (Section VI)
     REALISTIC = "realistic"  # range/bearing/elevation noise, blind cone, dropouts, delay
 
@@ -246,7 +246,7 @@ class FilterParams:
     p0_vel: Annotated[float, _in(1e-4, 100.0, "(m/s)^2 initial velocity variance")] = 0.25
 
 
-class DiverMotion(str, Enum):
+class DiverMotion(StrEnum):
     CONSTANT = "constant"
     WANDER = "wander"
     SCRIPTED = "scripted"

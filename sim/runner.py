@@ -11,7 +11,7 @@ from sim.loop import init_state, step
 from sim.params import SimParams
 
 
-class SimulationFault(RuntimeError):
+class SimulationError(RuntimeError):
     pass
 
 
@@ -21,7 +21,7 @@ def run(params: SimParams, progress: Callable[[float], None] | None = None) -> L
     `progress(fraction)` is called about every 1 % of the run.
     """
     rng = np.random.default_rng(params.seed)
-    n_steps = int(round(params.duration / params.dt))
+    n_steps = round(params.duration / params.dt)
     log = Log.with_capacity(n_steps // params.log_every + 1)
     state = init_state(params, rng)
     report_every = max(n_steps // 100, 1)
@@ -30,7 +30,7 @@ def run(params: SimParams, progress: Callable[[float], None] | None = None) -> L
         if k % params.log_every == 0:
             log.record(outputs)
         if state.fault is not None:
-            raise SimulationFault(f"t = {outputs.t:.2f} s: {state.fault}")
+            raise SimulationError(f"t = {outputs.t:.2f} s: {state.fault}")
         if progress is not None and k % report_every == 0:
             progress(k / n_steps)
     return log

@@ -107,7 +107,7 @@ def derivative(
     Written out in floats: on 13 numbers this is about 5x faster than numpy. The tests check
     it against `coriolis_matrix`, `damping_vector` and `restoring`.
     """
-    px, py, pz, qw, qx, qy, qz, u, v, w, p, q, r = x
+    _px, _py, _pz, qw, qx, qy, qz, u, v, w, p, q, r = x
     m1, m2, m3, m4, m5, m6 = pc.m
     # R_nb from the quaternion
     r00 = 1 - 2 * (qy * qy + qz * qz)
