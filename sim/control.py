@@ -79,8 +79,7 @@ def path_lyapunov(gains: Gains, e_p: np.ndarray, gamma_tilde: float) -> float:
 def attitude_error(gains: Gains, R_nb: np.ndarray, R_d: np.ndarray) -> tuple[np.ndarray, float]:
     """(R_e, V_Theta): R_e = R_v^T R_d, eq. (21); V_Theta = tr((I - R_e) Q Q^T), eq. (23)/(26)."""
     R_e = R_nb.T @ R_d
-    qqt = gains.qqt_matrix
-    return R_e, float(np.trace((np.eye(3) - R_e) @ qqt))
+    return R_e, float(np.dot(gains.qqt, 1.0 - np.diagonal(R_e)))  # Q Q^T diagonal
 
 
 def attitude_loop(gains: Gains, R_e: np.ndarray) -> np.ndarray:

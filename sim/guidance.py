@@ -170,10 +170,12 @@ def advance(
     """Integrate gamma (eq. 36), slew the heading reference, decay the offset."""
     max_turn = gp.heading_rate_max * dt
     turn = min(max(wrap_angle(psi_target - gs.psi_ref), -max_turn), max_turn)
-    return replace(
-        gs,
-        gamma=gs.gamma + gamma_dot * dt,
-        psi_ref=wrap_angle(gs.psi_ref + turn),
-        offset_n=gs.offset_n + _offset_rate(gp, gs.offset_n) * dt,
-        p_d_last_n=p_d_n,
+    return GuidanceState(
+        gs.position_mode,
+        gs.heading_mode,
+        gs.gamma + gamma_dot * dt,
+        gs.goal_n,
+        gs.offset_n + _offset_rate(gp, gs.offset_n) * dt,
+        wrap_angle(gs.psi_ref + turn),
+        p_d_n,
     )

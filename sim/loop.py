@@ -16,12 +16,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from functools import lru_cache
+from functools import cached_property
 
 import numpy as np
 
 from sim import commands as cmd
-from sim.control import attitude_error, attitude_loop, inner_loop, outer_loop, path_lyapunov
+from sim.control import (
+    PathReference,
+    attitude_error,
+    attitude_loop,
+    inner_loop,
+    outer_loop,
+    path_lyapunov,
+)
 from sim.diver import DiverState, step_diver
 from sim.frames import euler_zyx, quat_to_rot, rot_to_quat, rot_zyx
 from sim.guidance import (
@@ -37,9 +44,8 @@ from sim.ocean import initial_current, step_current
 from sim.params import HeadingMode, PositionMode, SimParams
 from sim.sensors import UsblEvent, dvl_velocity, ping
 from sim.tracking import TrackerState, covariance_diag_at, estimate_at, initial_tracker, process_fix
-from sim.vehicle import PlantCoefficients, allocate, rk4_step
+from sim.vehicle import allocate, rk4_step
 
-_plant = lru_cache(maxsize=64)(PlantCoefficients.of)
 _MAX_SPEED = 20.0  # m/s or rad/s: beyond this the integration has blown up
 
 
@@ -63,38 +69,94 @@ class SimState:
 
 @dataclass(frozen=True)
 class Outputs:
-    """Signals at time t (all {N} unless the name says body)."""
+    """Signals at time t, all in {N} unless the name says body. The fields are what the step
+    computed anyway; the properties derive the rest only when read (a logger or a display
+    reads a fraction of the steps)."""
 
     t: float
-    eta: np.ndarray  # (6,) x, y, z, phi, theta, psi
-    nu: np.ndarray  # (6,) u, v, w, p, q, r over ground
-    q_nb: np.ndarray  # (4,) attitude quaternion (w, x, y, z)
-    diver_p: np.ndarray
-    diver_v: np.ndarray
+    x: np.ndarray  # (13,) plant state, see sim.vehicle
+    R_nb: np.ndarray
+    v_ground_b: np.ndarray  # body velocity over ground
+    diver: DiverState  # the true diver
+    tracker: TrackerState
+    params: SimParams
     diver_p_hat: np.ndarray
     diver_v_hat: np.ndarray
-    diver_var: np.ndarray  # (6,) diagonal of the estimate covariance
-    p_d: np.ndarray  # reference position p_d(gamma)
-    p_d_site: np.ndarray  # p_d(gamma_d), the path point closest to the site (or the goal)
+    ref: PathReference
+    p_d_site: np.ndarray  # p_d(gamma_d), the path point closest to the site (or the R2 goal)
     gamma: float
-    gamma_d: float
-    gamma_tilde: float
     e_p: np.ndarray  # (3,) body, eq. (13)
-    v_p: float  # V_p, eq. (18)
-    attitude_error: float  # angle of R_e, rad
+    R_e: np.ndarray  # attitude error, eq. (21)
     v_theta: float  # V_Theta, eq. (26)
     psi_ref: float
-    nu_d: np.ndarray  # (6,) outer-loop velocity reference (relative to water)
+    nu_d: np.ndarray  # (6,) velocity reference relative to the water
     tau: np.ndarray  # (6,) applied wrench
     thrust: np.ndarray  # (8,) thruster forces, N
-    saturation: float  # allocation ratio; > 1 means saturated
+    saturation: float  # allocation ratio; above 1 the command was scaled down
     current: np.ndarray  # true V_c
     current_hat: np.ndarray
-    range: float  # AUV to true diver, m
     position_mode: PositionMode
     heading_mode: HeadingMode
-    fix_age: float  # s since the last accepted fix
     new_fix: np.ndarray | None  # a USBL fix delivered in this step, if any
+
+    @cached_property
+    def eta(self) -> np.ndarray:
+        """(6,) x, y, z, phi, theta, psi."""
+        return np.concatenate((self.x[:3], euler_zyx(self.R_nb)))
+
+    @cached_property
+    def nu(self) -> np.ndarray:
+        """(6,) u, v, w over ground, p, q, r."""
+        return np.concatenate((self.v_ground_b, self.x[10:13]))
+
+    @property
+    def q_nb(self) -> np.ndarray:
+        return self.x[3:7]
+
+    @property
+    def diver_p(self) -> np.ndarray:
+        return self.diver.p_n
+
+    @property
+    def diver_v(self) -> np.ndarray:
+        return self.diver.v_n
+
+    @cached_property
+    def diver_var(self) -> np.ndarray:
+        """(6,) diagonal of the estimate covariance at t."""
+        return covariance_diag_at(self.params.filter, self.tracker, self.t)
+
+    @property
+    def p_d(self) -> np.ndarray:
+        return self.ref.p_d_n
+
+    @property
+    def gamma_tilde(self) -> float:
+        return self.ref.gamma_tilde
+
+    @property
+    def gamma_d(self) -> float:
+        return self.gamma - self.ref.gamma_tilde
+
+    @cached_property
+    def v_p(self) -> float:
+        """V_p, eq. (18)."""
+        return path_lyapunov(self.params.gains, self.e_p, self.ref.gamma_tilde)
+
+    @cached_property
+    def attitude_error(self) -> float:
+        """Angle of R_e, rad."""
+        return math.acos(min(1.0, max(-1.0, (np.trace(self.R_e) - 1.0) / 2.0)))
+
+    @cached_property
+    def range(self) -> float:
+        """AUV to the true diver, m."""
+        return math.dist(self.x[:3], self.diver.p_n)
+
+    @property
+    def fix_age(self) -> float:
+        """s since the last accepted fix."""
+        return self.t - self.tracker.t_last_fix
 
 
 def init_state(params: SimParams, rng: np.random.Generator) -> SimState:
@@ -201,7 +263,7 @@ def step(
     thrust, tau, ratio = allocate(params.vehicle, tau_cmd)
 
     # integrate
-    x_next = rk4_step(_plant(params.vehicle), x, tau, s.current_n, dt)
+    x_next = rk4_step(params.vehicle.plant, x, tau, s.current_n, dt)
     guidance = advance(gp, s.guidance, psi_target, gamma_dot, ref.p_d_n, dt)
     next_state = SimState(
         s.k + 1,
@@ -221,45 +283,39 @@ def step(
     )
     if next_state.fault is not None:
         next_state = replace(state, fault=next_state.fault)
-    gamma_d = s.guidance.gamma - ref.gamma_tilde
     outputs = Outputs(
-        t=t,
-        eta=np.concatenate((x[:3], euler_zyx(R_nb))),
-        nu=np.concatenate((v_ground_b, omega)),
-        q_nb=x[3:7],
-        diver_p=s.diver.p_n,
-        diver_v=s.diver.v_n,
-        diver_p_hat=p_t_hat,
-        diver_v_hat=v_t_hat,
-        diver_var=covariance_diag_at(params.filter, tracker, t),
-        p_d=ref.p_d_n,
-        p_d_site=p_d_site,
-        gamma=s.guidance.gamma,
-        gamma_d=gamma_d,
-        gamma_tilde=ref.gamma_tilde,
-        e_p=e_p,
-        v_p=path_lyapunov(params.gains, e_p, ref.gamma_tilde),
-        attitude_error=math.acos(min(1.0, max(-1.0, (np.trace(R_e) - 1.0) / 2.0))),
-        v_theta=v_theta,
-        psi_ref=s.guidance.psi_ref,
-        nu_d=nu_d,
-        tau=tau,
-        thrust=thrust,
-        saturation=ratio,
-        current=s.current_n,
-        current_hat=observer.current_hat_n,
-        range=math.dist(x[:3], s.diver.p_n),
-        position_mode=s.guidance.position_mode,
-        heading_mode=s.guidance.heading_mode,
-        fix_age=t - tracker.t_last_fix,
-        new_fix=new_fix,
+        t,
+        x,
+        R_nb,
+        v_ground_b,
+        s.diver,
+        tracker,
+        params,
+        p_t_hat,
+        v_t_hat,
+        ref,
+        p_d_site,
+        s.guidance.gamma,
+        e_p,
+        R_e,
+        v_theta,
+        s.guidance.psi_ref,
+        nu_d,
+        tau,
+        thrust,
+        ratio,
+        s.current_n,
+        observer.current_hat_n,
+        s.guidance.position_mode,
+        s.guidance.heading_mode,
+        new_fix,
     )
     return next_state, outputs
 
 
 def _fault(x: np.ndarray) -> str | None:
-    if not np.all(np.isfinite(x)):
+    if not math.isfinite(float(x.sum())):
         return "numerical fault: the vehicle state is not finite"
-    if float(np.max(np.abs(x[7:13]))) > _MAX_SPEED:
+    if float(np.abs(x[7:13]).max()) > _MAX_SPEED:
         return f"numerical fault: vehicle speed above {_MAX_SPEED:g} (integration unstable)"
     return None

@@ -21,7 +21,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.params import Gains, VehicleParams
-from sim.vehicle import coriolis_vector, damping_vector, restoring
 
 
 @dataclass(frozen=True)
@@ -40,14 +39,20 @@ def step_observer(
     tau: np.ndarray,
     dt: float,
 ) -> ObserverState:
-    nu_r_hat = np.concatenate((s.v_r_hat, omega_b))
-    forces = (
-        tau
-        - coriolis_vector(nominal, nu_r_hat)
-        - damping_vector(nominal, nu_r_hat)
-        - restoring(nominal, R_nb)
+    m1, m2, m3 = nominal.m_diag[:3].tolist()
+    u, v, w = s.v_r_hat.tolist()
+    p, q, r = omega_b.tolist()
+    dl, dq = nominal.d_lin, nominal.d_quad
+    net = nominal.weight - nominal.buoyancy
+    g1, g2, g3 = (net * R_nb[2]).tolist()  # -g(eta)[:3]
+    t1, t2, t3 = tau[:3].tolist()
+    f_model = np.array(  # linear rows of (10): (tau - w x (M_v v) - D(v) v - g) / M_v
+        [
+            (t1 - (q * m3 * w - r * m2 * v) - (dl[0] + dq[0] * abs(u)) * u + g1) / m1,
+            (t2 - (r * m1 * u - p * m3 * w) - (dl[1] + dq[1] * abs(v)) * v + g2) / m2,
+            (t3 - (p * m2 * v - q * m1 * u) - (dl[2] + dq[2] * abs(w)) * w + g3) / m3,
+        ]
     )
-    f_model = nominal.m_inv[:3] * forces[:3]  # linear rows of (10)
     innovation = v_ground_b - s.v_r_hat - R_nb.T @ s.current_hat_n
     v_r_hat = s.v_r_hat + dt * (f_model + gains.observer_l1 * innovation)
     current_hat_n = s.current_hat_n + dt * gains.observer_l2 * (R_nb @ innovation)

@@ -43,6 +43,29 @@ def _frozen(a) -> np.ndarray:
     return out
 
 
+@dataclass(frozen=True)
+class PlantCoefficients:
+    """The plant's coefficients as plain floats, for the scalar fast path of `derivative`."""
+
+    m: tuple[float, ...]
+    m_inv: tuple[float, ...]
+    d_lin: tuple[float, ...]
+    d_quad: tuple[float, ...]
+    net_weight: float  # W - B, N
+    moment_arm: tuple[float, float, float]  # W r_g - B r_b, N m
+
+    @staticmethod
+    def of(vp: VehicleParams) -> PlantCoefficients:
+        return PlantCoefficients(
+            m=tuple(vp.m_diag.tolist()),
+            m_inv=tuple(vp.m_inv.tolist()),
+            d_lin=tuple(float(d) for d in vp.d_lin),
+            d_quad=tuple(float(d) for d in vp.d_quad),
+            net_weight=vp.weight - vp.buoyancy,
+            moment_arm=tuple(vp.restoring_arm.tolist()),
+        )
+
+
 @_params
 class VehicleParams:
     """Fossen 6-DOF model coefficients (positive entries of M_A and D) and thruster layout.
@@ -74,6 +97,15 @@ class VehicleParams:
         return self.rho * self.gravity * self.volume  # B = rho g V
 
     @cached_property
+    def plant(self) -> PlantCoefficients:
+        return PlantCoefficients.of(self)
+
+    @cached_property
+    def restoring_arm(self) -> np.ndarray:
+        """W r_g - B r_b, N m: the restoring moment is this arm x (R^T e_z)."""
+        return _frozen(self.weight * np.asarray(self.r_g) - self.buoyancy * np.asarray(self.r_b))
+
+    @cached_property
     def m_diag(self) -> np.ndarray:
         """Diagonal of M = M_RB + M_A (r_g = 0 makes M_RB diagonal)."""
         rb = (self.mass, self.mass, self.mass, *self.inertia)
@@ -82,6 +114,14 @@ class VehicleParams:
     @cached_property
     def m_inv(self) -> np.ndarray:
         return _frozen(1.0 / self.m_diag)
+
+    @cached_property
+    def d_lin_array(self) -> np.ndarray:
+        return _frozen(self.d_lin)
+
+    @cached_property
+    def d_quad_array(self) -> np.ndarray:
+        return _frozen(self.d_quad)
 
     @cached_property
     def thruster_positions(self) -> np.ndarray:

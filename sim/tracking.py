@@ -105,9 +105,7 @@ def estimate_at(s: TrackerState, t: float) -> tuple[np.ndarray, np.ndarray]:
 def covariance_diag_at(fp: FilterParams, s: TrackerState, t: float) -> np.ndarray:
     """diag of Phi P Phi^T + Q at time t (6,), without forming the matrices."""
     dt = t - s.t
-    P = s.P
-    i = np.arange(3)
+    d, c = np.diagonal(s.P), np.diagonal(s.P, 3)  # variances; position-velocity covariances
     q = fp.sigma_q**2
-    var_p = P[i, i] + 2 * dt * P[i, i + 3] + dt * dt * P[i + 3, i + 3] + q * dt**4 / 4
-    var_v = P[i + 3, i + 3] + q * dt * dt
-    return np.concatenate((var_p, var_v))
+    var_p = d[:3] + 2.0 * dt * c + dt * dt * d[3:] + q * dt**4 / 4.0
+    return np.concatenate((var_p, d[3:] + q * dt * dt))

@@ -13,12 +13,10 @@ compensates the nominal g.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from sim.frames import cross, skew
-from sim.params import VehicleParams
+from sim.frames import skew
+from sim.params import PlantCoefficients, VehicleParams
 
 STATE_SIZE = 13
 
@@ -28,10 +26,19 @@ def coriolis_vector(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
 
     C nu = [w x (M_v v); v x (M_v v) + w x (M_w w)] (m v x v = 0 lets M_v stand for A_v).
     """
-    m = vp.m_diag
-    v, w = nu_r[:3], nu_r[3:]
-    mv = m[:3] * v
-    return np.concatenate((cross(w, mv), cross(v, mv) + cross(w, m[3:] * w)))
+    m1, m2, m3, m4, m5, m6 = vp.m_diag.tolist()
+    u, v, w, p, q, r = nu_r.tolist()
+    a1, a2, a3, b1, b2, b3 = m1 * u, m2 * v, m3 * w, m4 * p, m5 * q, m6 * r
+    return np.array(
+        [
+            q * a3 - r * a2,
+            r * a1 - p * a3,
+            p * a2 - q * a1,
+            v * a3 - w * a2 + q * b3 - r * b2,
+            w * a1 - u * a3 + r * b1 - p * b3,
+            u * a2 - v * a1 + p * b2 - q * b1,
+        ]
+    )
 
 
 def coriolis_matrix(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
@@ -58,7 +65,7 @@ def coriolis_matrix(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
 
 def damping_diag(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
     """Diagonal of D(nu_r) = diag(d_lin) + diag(d_quad) |nu_r|."""
-    return np.asarray(vp.d_lin) + np.asarray(vp.d_quad) * np.abs(nu_r)
+    return vp.d_lin_array + vp.d_quad_array * np.abs(nu_r)
 
 
 def damping_vector(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
@@ -67,36 +74,14 @@ def damping_vector(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
 
 
 def restoring(vp: VehicleParams, R_nb: np.ndarray) -> np.ndarray:
-    """g(eta): minus the body wrench of weight at r_g and buoyancy at r_b (Fossen eq. 4.6)."""
-    down_b = R_nb[2]  # R_nb^T e_z: the {N} down axis in {B}
-    f_g = vp.weight * down_b
-    f_b = -vp.buoyancy * down_b
-    moment = cross(np.asarray(vp.r_g), f_g) + cross(np.asarray(vp.r_b), f_b)
-    return -np.concatenate((f_g + f_b, moment))
-
-
-@dataclass(frozen=True)
-class PlantCoefficients:
-    """The plant's coefficients as plain floats, for the scalar fast path of `derivative`."""
-
-    m: tuple[float, ...]
-    m_inv: tuple[float, ...]
-    d_lin: tuple[float, ...]
-    d_quad: tuple[float, ...]
-    net_weight: float  # W - B, N
-    moment_arm: tuple[float, float, float]  # W r_g - B r_b, N m
-
-    @staticmethod
-    def of(vp: VehicleParams) -> PlantCoefficients:
-        arm = vp.weight * np.asarray(vp.r_g) - vp.buoyancy * np.asarray(vp.r_b)
-        return PlantCoefficients(
-            m=tuple(vp.m_diag.tolist()),
-            m_inv=tuple(vp.m_inv.tolist()),
-            d_lin=tuple(float(d) for d in vp.d_lin),
-            d_quad=tuple(float(d) for d in vp.d_quad),
-            net_weight=vp.weight - vp.buoyancy,
-            moment_arm=tuple(arm.tolist()),
-        )
+    """g(eta) = -[(W - B) R^T e_z; (W r_g - B r_b) x R^T e_z] (Fossen eq. 4.6): weight at
+    r_g and buoyancy at r_b, with R^T e_z the {N} down axis seen in {B}."""
+    dx, dy, dz = R_nb[2].tolist()
+    ax, ay, az = vp.restoring_arm.tolist()
+    net = vp.weight - vp.buoyancy
+    return np.array(
+        [-net * dx, -net * dy, -net * dz, az * dy - ay * dz, ax * dz - az * dx, ay * dx - ax * dy]
+    )
 
 
 def derivative(
@@ -194,7 +179,7 @@ def allocate(vp: VehicleParams, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray
     a value above 1 means the command was scaled by 1/ratio).
     """
     f = vp.allocation_pinv @ tau
-    ratio = float(max(np.max(f) / vp.thruster_max_n, np.min(f) / vp.thruster_min_n, 0.0))
+    ratio = max(float(f.max()) / vp.thruster_max_n, float(f.min()) / vp.thruster_min_n, 0.0)
     if ratio > 1.0:
         f = f / ratio
     return f, vp.allocation @ f, ratio
