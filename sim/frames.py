@@ -104,3 +104,12 @@ def quat_rate(q: Vec, omega_b: Vec) -> np.ndarray:
 def wrap_angle(a: float) -> float:
     """Angle wrapped to [-pi, pi)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def rotvec_to_rot(phi: Vec) -> np.ndarray:
+    """exp(S(phi)) by Rodrigues' formula: the rotation of angle |phi| about phi."""
+    angle = math.sqrt(float(phi @ phi))
+    if angle < 1e-12:
+        return np.eye(3) + skew(phi)
+    K = skew(phi / angle)
+    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)

@@ -203,13 +203,13 @@ class Gains:
     """Controller and observer gains (the paper gives none; see README, "Tuning")."""
 
     lambda_p: Annotated[float, _in(0.05, 2.0, "m/s, bound of the feedback velocity (16)")] = 0.5
-    k_p: Annotated[float, _in(0.01, 5.0, "1/s, position gain (16)")] = 0.4
-    k_gamma: Annotated[float, _in(0.0, 10.0, "path-parameter gain (17)")] = 1.0
-    rho_gamma: Annotated[float, _in(0.0, 2.0, "rad/s, bound of the gamma correction (17)")] = 0.15
-    k_gamma_tilde: Annotated[float, _in(0.01, 10.0, "1/rad, (17)")] = 1.0
+    k_p: Annotated[float, _in(0.01, 5.0, "1/s, position gain (16)")] = 0.25
+    k_gamma: Annotated[float, _in(0.0, 10.0, "path-parameter gain (17)")] = 0.1
+    rho_gamma: Annotated[float, _in(0.0, 5.0, "bound of the gamma correction (17)")] = 0.8
+    k_gamma_tilde: Annotated[float, _in(0.01, 10.0, "1/rad, (17)")] = 2.0
     qqt: tuple[Qqt, Qqt, Qqt] = (1.0, 1.5, 2.0)  # distinct values: Assumption 1
-    k_omega: Annotated[float, _in(0.01, 5.0, "1/s, K_omega = k_omega I (25)")] = 0.6
-    kd_bandwidth: Annotated[float, _in(0.1, 20.0, "1/s, K_d = kd_bandwidth M_nominal (29)")] = 3.0
+    k_omega: Annotated[float, _in(0.01, 5.0, "1/s, K_omega = k_omega I (25)")] = 1.0
+    kd_bandwidth: Annotated[float, _in(0.1, 20.0, "1/s, K_d = kd_bandwidth M_nominal (29)")] = 4.0
     use_accel_feedforward: bool = False  # the M nu_d_dot term of (29); (33) omits it
     observer_l1: Annotated[float, _in(0.01, 20.0, "1/s, observer velocity gain")] = 2.0
     observer_l2: Annotated[float, _in(0.0, 5.0, "1/s, observer current gain")] = 0.1

@@ -1,0 +1,123 @@
+"""`auv-sim`: run the paper's closed loop headless, list presets, validate a config."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from sim.config import PRESETS, ConfigError, load, to_dict, validate
+from sim.metrics import metrics
+from sim.runner import SimulationError, run
+
+_METRIC_LABELS = {
+    "convergence_time_s": "convergence time (|range - r_safe| <= 0.25 m)",
+    "range_mean_m": "range after convergence, mean",
+    "range_max_abs_error_m": "range after convergence, max |error|",
+    "range_rmse_m": "range after convergence, RMS error",
+    "heading_error_to_site_final_deg": "heading error to the site, final",
+    "roll_pitch_max_deg": "roll/pitch after convergence, max",
+    "current_estimate_error_final_mps": "current estimate error, final",
+    "diver_position_rmse_m": "diver position estimate, RMS error",
+    "diver_velocity_rmse_mps": "diver velocity estimate, RMS error",
+    "thruster_saturation_fraction": "fraction of samples with thrust saturated",
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="auv-sim", description="Diver-AUV cooperation: the paper's closed loop, headless."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run a scenario, write run.csv, metrics.json, report.png")
+    r.add_argument("--scenario", default="paper", help="preset name or TOML/JSON/YAML file")
+    r.add_argument("--duration", type=float, help="seconds (overrides the scenario)")
+    r.add_argument("--seed", type=int, help="random seed (overrides the scenario)")
+    r.add_argument("--out", default="out", help="output directory (default: out)")
+    r.add_argument("--no-report", action="store_true", help="skip report.png")
+    sub.add_parser("scenarios", help="list the presets")
+    v = sub.add_parser("validate", help="check a scenario file")
+    v.add_argument("file")
+    return parser
+
+
+def _progress(fraction: float) -> None:
+    width = 30
+    done = int(fraction * width)
+    sys.stderr.write(f"\r  [{'#' * done}{'.' * (width - done)}] {fraction:4.0%}")
+    sys.stderr.flush()
+
+
+def _run(args: argparse.Namespace) -> int:
+    scenario = load(args.scenario)
+    overrides = {k: getattr(args, k) for k in ("duration", "seed") if getattr(args, k) is not None}
+    params = (
+        validate({**to_dict(scenario.params), **overrides}, "flags")
+        if overrides
+        else (scenario.params)
+    )
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"scenario {scenario.name}: {scenario.description}")
+    print(f"  {params.duration:g} s at dt = {params.dt:g} s, seed {params.seed}")
+    start = time.perf_counter()
+    log = run(params, progress=_progress if sys.stderr.isatty() else None)
+    wall = time.perf_counter() - start
+    if sys.stderr.isatty():
+        sys.stderr.write("\r" + " " * 45 + "\r")
+    figures = metrics(log, params)
+    figures["wall_time_s"] = wall
+    figures["real_time_factor"] = params.duration / wall
+    log.write_csv(out / "run.csv")
+    (out / "metrics.json").write_text(json.dumps(figures, indent=2) + "\n")
+    if not args.no_report:
+        from sim.report import write_report  # matplotlib only when a report is wanted
+
+        write_report(log, params, f"{scenario.name}: seed {params.seed}", out / "report.png")
+    _print_summary(figures)
+    print(
+        f"wrote {out / 'run.csv'}, {out / 'metrics.json'}"
+        + ("" if args.no_report else f", {out / 'report.png'}")
+    )
+    return 0
+
+
+def _print_summary(figures: dict[str, float]) -> None:
+    print(f"\n  {'figure':52s} value")
+    for key, label in _METRIC_LABELS.items():
+        unit = key.rsplit("_", 1)[-1]
+        unit = {"fraction": "", "s": "s", "m": "m", "deg": "deg", "mps": "m/s"}.get(unit, "")
+        print(f"  {label:52s} {figures[key]:8.3f} {unit}")
+    print(
+        f"  {'wall time / real-time factor':52s} {figures['wall_time_s']:8.2f} s"
+        f"  (x{figures['real_time_factor']:.0f})\n"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "scenarios":
+            for name, (description, _) in PRESETS.items():
+                print(f"{name:18s} {description}")
+            return 0
+        if args.command == "validate":
+            scenario = load(args.file)
+            print(f"{args.file}: valid ({scenario.name}, {scenario.params.duration:g} s)")
+            return 0
+        return _run(args)
+    except ConfigError as error:
+        print(f"auv-sim: {error}", file=sys.stderr)
+        return 2
+    except SimulationError as error:
+        print(f"auv-sim: simulation stopped: {error}", file=sys.stderr)
+        return 3
+    except OSError as error:
+        print(f"auv-sim: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,132 @@
+"""Vehicle model, eq. (9)-(10): structure, energy, integration accuracy, allocation."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.optimize import linprog
+
+from sim.frames import quat_to_rot, rot_to_quat, rot_zyx
+from sim.params import VehicleParams
+from sim.vehicle import (
+    allocate,
+    coriolis_matrix,
+    coriolis_vector,
+    damping_vector,
+    derivative,
+    kinetic_energy,
+    restoring,
+    rk4_step,
+)
+
+VP = VehicleParams()
+RNG = np.random.default_rng(42)
+
+
+def random_nu(rng, scale=1.0):
+    return rng.normal(scale=scale, size=6)
+
+
+def test_coriolis_is_skew_and_does_no_work():
+    for _ in range(100):
+        nu = random_nu(RNG)
+        C = coriolis_matrix(VP, nu)
+        assert np.allclose(C, -C.T, atol=1e-12)
+        assert abs(nu @ C @ nu) < 1e-12
+
+
+def test_coriolis_vector_matches_matrix_form():
+    for _ in range(100):
+        nu = random_nu(RNG)
+        assert np.allclose(coriolis_vector(VP, nu), coriolis_matrix(VP, nu) @ nu, atol=1e-12)
+
+
+def test_scalar_plant_derivative_matches_matrix_route():
+    """The float fast path of (10) against M^-1 (tau - C nu - D nu - g) with matrices."""
+    M = np.diag(VP.m_diag)
+    for _ in range(50):
+        R = rot_zyx(*RNG.uniform(-1, 1, 3))
+        nu = random_nu(RNG, 0.5)
+        tau = RNG.normal(scale=20, size=6)
+        current = RNG.normal(scale=0.2, size=3)
+        x = np.concatenate((RNG.normal(size=3), rot_to_quat(R), nu))
+        dx = np.array(derivative(VP.plant, x.tolist(), tau.tolist(), current.tolist()))
+        forces = tau - coriolis_matrix(VP, nu) @ nu - damping_vector(VP, nu) - restoring(VP, R)
+        assert np.allclose(dx[7:], np.linalg.solve(M, forces), atol=1e-10)
+        assert np.allclose(dx[:3], R @ nu[:3] + current, atol=1e-12)  # (9a)
+
+
+def test_restoring_rights_a_rolled_vehicle():
+    """Buoyancy above gravity: a roll or pitch offset gives an acceleration back to level."""
+    for angles, axis in (((0.3, 0, 0), 3), ((0, 0.3, 0), 4)):
+        x = np.concatenate((np.zeros(3), rot_to_quat(rot_zyx(*angles)), np.zeros(6)))
+        dx = derivative(VP.plant, x.tolist(), [0.0] * 6, [0.0] * 3)
+        assert dx[7 + axis] < 0.0
+    level = VehicleParams(r_b=(0.0, 0.0, 0.0), volume=VP.mass / VP.rho)
+    assert np.allclose(restoring(level, rot_zyx(0.4, -0.2, 1.0)), 0.0, atol=1e-12)
+
+
+def test_kinetic_energy_never_rises_without_forces():
+    """tau = 0, no current, W = B at one point: dT/dt = -nu^T D nu <= 0 at every step."""
+    neutral = VehicleParams(r_b=(0.0, 0.0, 0.0), volume=VP.mass / VP.rho)
+    for _ in range(5):
+        x = np.concatenate((np.zeros(3), rot_to_quat(rot_zyx(0.2, 0.1, 0.5)), random_nu(RNG)))
+        energy = kinetic_energy(neutral, x[7:])
+        for _ in range(2000):
+            x = rk4_step(neutral.plant, x, np.zeros(6), np.zeros(3), 0.01)
+            next_energy = kinetic_energy(neutral, x[7:])
+            assert next_energy <= energy + 1e-12
+            energy = next_energy
+        assert energy < 0.05  # and it actually dissipates
+
+
+def test_rk4_agrees_with_solve_ivp_over_a_manoeuvre():
+    tau = np.array([20.0, -10.0, 15.0, 0.5, -0.3, 1.0])
+    current = np.array([0.2, -0.1, 0.05])
+    x0 = np.concatenate(([1.0, 2.0, 10.0], rot_to_quat(rot_zyx(0.1, -0.1, 0.3)), np.zeros(6)))
+
+    def f(_t, x):
+        return derivative(VP.plant, list(x), list(tau), list(current))
+
+    ref = solve_ivp(f, (0.0, 10.0), x0, method="DOP853", rtol=1e-11, atol=1e-12)
+    x = x0.copy()
+    for _ in range(1000):
+        x = rk4_step(VP.plant, x, tau, current, 0.01)
+    assert np.linalg.norm(x[:3] - ref.y[:3, -1]) < 1e-5  # m, after 2.6 m of motion
+    R_ref = quat_to_rot(ref.y[3:7, -1] / np.linalg.norm(ref.y[3:7, -1]))
+    assert np.allclose(quat_to_rot(x[3:7]), R_ref, atol=1e-6)
+    assert np.allclose(x[7:], ref.y[7:, -1], atol=1e-6)
+    assert np.linalg.norm(x[:3] - x0[:3]) > 2.0
+
+
+def test_rotation_stays_in_so3():
+    x = np.concatenate((np.zeros(3), [1.0, 0, 0, 0], np.zeros(6)))
+    tau = np.array([0, 0, 0, 0.5, 0.4, 0.8])
+    for _ in range(20_000):
+        x = rk4_step(VP.plant, x, tau, np.zeros(3), 0.01)
+    R = quat_to_rot(x[3:7])
+    assert np.allclose(R.T @ R, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-12)
+    assert np.linalg.norm(x[10:13]) > 0.1  # it did rotate
+
+
+def test_allocation_is_full_rank_with_the_documented_axis_limits():
+    B = VP.allocation
+    assert np.linalg.matrix_rank(B) == 6
+    limits = []
+    for axis in range(6):
+        res = linprog(
+            -B[axis], A_eq=np.delete(B, axis, 0), b_eq=np.zeros(5), bounds=[(-24.9, 24.9)] * 8
+        )
+        limits.append(-res.fun)
+    # MODEL.md: X 70 N, Y 69 N, Z 100 N, K 22, M 12, N 17 N m
+    assert np.allclose(limits, [70.4, 68.7, 99.6, 21.9, 11.95, 17.0], atol=0.5)
+
+
+def test_allocation_exact_below_limits_and_direction_kept_above():
+    tau = np.array([10.0, -5.0, 8.0, 0.5, 0.2, -0.4])
+    f, applied, ratio = allocate(VP, tau)
+    assert np.allclose(applied, tau, atol=1e-10) and ratio < 1.0
+    f, applied, ratio = allocate(VP, 10 * tau)
+    assert ratio > 1.0
+    assert f.max() <= VP.thruster_max_n + 1e-9 and f.min() >= VP.thruster_min_n - 1e-9
+    assert np.allclose(applied, 10 * tau / ratio, atol=1e-9)  # same direction, scaled
