@@ -1,9 +1,8 @@
 """Rotation helpers against each other and against scipy."""
 
 import numpy as np
-from scipy.spatial.transform import Rotation
-
 from scipy.linalg import expm
+from scipy.spatial.transform import Rotation
 
 from sim.frames import (
     euler_zyx,
