@@ -9,9 +9,10 @@ Position modes: FOLLOW (R1, eq. 11-12 with the path), HOLD and GO_TO (R2, a fixe
 Heading modes (R3): AUTO (Section VI: along the motion while approaching, then face the
 site), FACE_SITE, FACE_DIVER, ALONG_TRACK. Roll and pitch references are zero.
 
-Transitions are bumpless (beyond the paper): at a mode change the jump between the old and
-the new reference position becomes an offset that decays with time constant blend_time and
-at most at transition_speed, and the heading reference slews at heading_rate_max.
+Transitions are bumpless (beyond the paper): at a mode change the jumps between the old and
+the new reference position and velocity become an offset that decays as a critically damped
+second-order system (time constant blend_time, rate at most TRANSITION_SPEED), so p_d and
+its rate stay continuous; the heading reference slews at heading_rate_max.
 """
 
 from __future__ import annotations
@@ -36,8 +37,10 @@ class GuidanceState:
     gamma: float  # path parameter, rad (not wrapped)
     goal_n: np.ndarray  # HOLD / GO_TO point
     offset_n: np.ndarray  # transition offset added to the reference position
+    offset_rate_n: np.ndarray  # its rate, added to the reference velocity
     psi_ref: float  # slewed heading reference, rad
-    p_d_last_n: np.ndarray  # last reference position, for bumpless switching
+    p_d_last_n: np.ndarray  # last reference position and velocity, for bumpless switching
+    v_ff_last_n: np.ndarray
 
 
 def circle_point(r: float, gamma: float) -> tuple[np.ndarray, np.ndarray]:
@@ -71,7 +74,8 @@ def initial_guidance(
     (paper Fig. 6, phase 1) with no offset."""
     gamma = closest_gamma(p_n, p_t_hat_n, 0.0)
     goal = np.array(gp.site_n, float) if gp.position_mode is PositionMode.GO_TO else p_n.copy()
-    return GuidanceState(gp.position_mode, gp.heading_mode, gamma, goal, np.zeros(3), psi, p_n)
+    zero = np.zeros(3)
+    return GuidanceState(gp.position_mode, gp.heading_mode, gamma, goal, zero, zero, psi, p_n, zero)
 
 
 def switch_position_mode(
@@ -79,23 +83,27 @@ def switch_position_mode(
     gs: GuidanceState,
     mode: PositionMode,
     p_n: np.ndarray,
+    site_n: np.ndarray,
     p_t_hat_n: np.ndarray,
+    v_t_hat_n: np.ndarray,
     goal_n: np.ndarray | None = None,
 ) -> GuidanceState:
-    """Change R1/R2 mode; the reference position stays where it was (bumpless)."""
-    gamma = closest_gamma(p_n, p_t_hat_n, gs.gamma)
-    if mode is PositionMode.FOLLOW:
-        new_ref = p_t_hat_n + circle_point(gp.r_safe, gamma)[0]
-        goal = gs.goal_n
+    """Change R1/R2 mode; the reference position and velocity stay where they were."""
+    if mode is PositionMode.HOLD:
+        goal = p_n.copy()
+    elif mode is PositionMode.GO_TO:
+        goal = np.array(gp.site_n if goal_n is None else goal_n, float)
     else:
-        goal = (
-            p_n.copy()
-            if mode is PositionMode.HOLD
-            else np.array(gp.site_n if goal_n is None else goal_n, float)
-        )
-        new_ref = goal
-    offset = gs.p_d_last_n - new_ref
-    return replace(gs, position_mode=mode, gamma=gamma, goal_n=goal, offset_n=offset)
+        goal = gs.goal_n
+    zero = np.zeros(3)
+    gamma = closest_gamma(p_n, p_t_hat_n, gs.gamma)
+    new = GuidanceState(
+        mode, gs.heading_mode, gamma, goal, zero, zero, gs.psi_ref, gs.p_d_last_n, gs.v_ff_last_n
+    )
+    ref, _ = path_reference(gp, new, site_n, p_t_hat_n, v_t_hat_n)
+    return replace(
+        new, offset_n=gs.p_d_last_n - ref.p_d_n, offset_rate_n=gs.v_ff_last_n - ref.v_ff_n
+    )
 
 
 def path_reference(
@@ -106,24 +114,29 @@ def path_reference(
     v_t_hat_n: np.ndarray,
 ) -> tuple[PathReference, np.ndarray]:
     """(reference for the outer loop, p_d(gamma_d) for display)."""
-    offset_rate = _offset_rate(gp, gs.offset_n)
     if gs.position_mode is not PositionMode.FOLLOW:
-        ref = PathReference(gs.goal_n + gs.offset_n, offset_rate, np.zeros(3), 0.0, 0.0)
+        ref = PathReference(gs.goal_n + gs.offset_n, gs.offset_rate_n, np.zeros(3), 0.0, 0.0)
         return ref, gs.goal_n
     gamma_d, gamma_dot_d = site_gamma(site_n, p_t_hat_n, v_t_hat_n, gs.gamma)
     p_t, dp_dgamma = circle_point(gp.r_safe, gs.gamma)
     p_d = p_t_hat_n + p_t + gs.offset_n  # (11), R_t = I
-    v_ff = v_t_hat_n + dp_dgamma * gamma_dot_d + offset_rate  # (12) at gamma_dot_d, w_t = 0
+    v_ff = v_t_hat_n + dp_dgamma * gamma_dot_d + gs.offset_rate_n  # (12) at gamma_dot_d, w_t = 0
     gamma_tilde = wrap_angle(gs.gamma - gamma_d)  # (15a) on the circle
     ref = PathReference(p_d, v_ff, dp_dgamma, gamma_dot_d, gamma_tilde)
     return ref, p_t_hat_n + circle_point(gp.r_safe, gamma_d)[0]
 
 
-def _offset_rate(gp: GuidanceParams, offset_n: np.ndarray) -> np.ndarray:
-    """d offset / dt = -offset / blend_time, at most TRANSITION_SPEED in norm."""
-    rate = -offset_n / gp.blend_time
+def _offset_step(
+    gp: GuidanceParams, offset_n: np.ndarray, rate_n: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Critically damped decay of the offset: d2/dt2 = -w^2 offset - 2 w rate, w = 1/blend_time,
+    with |rate| capped at TRANSITION_SPEED (semi-implicit Euler)."""
+    w = 1.0 / gp.blend_time
+    rate = rate_n - dt * (w * w * offset_n + 2.0 * w * rate_n)
     speed = math.sqrt(float(rate @ rate))
-    return rate * (TRANSITION_SPEED / speed) if speed > TRANSITION_SPEED else rate
+    if speed > TRANSITION_SPEED:
+        rate = rate * (TRANSITION_SPEED / speed)
+    return offset_n + dt * rate, rate
 
 
 def heading_target(
@@ -164,18 +177,21 @@ def advance(
     gs: GuidanceState,
     psi_target: float,
     gamma_dot: float,
-    p_d_n: np.ndarray,
+    ref: PathReference,
     dt: float,
 ) -> GuidanceState:
     """Integrate gamma (eq. 36), slew the heading reference, decay the offset."""
     max_turn = gp.heading_rate_max * dt
     turn = min(max(wrap_angle(psi_target - gs.psi_ref), -max_turn), max_turn)
+    offset, offset_rate = _offset_step(gp, gs.offset_n, gs.offset_rate_n, dt)
     return GuidanceState(
         gs.position_mode,
         gs.heading_mode,
         gs.gamma + gamma_dot * dt,
         gs.goal_n,
-        gs.offset_n + _offset_rate(gp, gs.offset_n) * dt,
+        offset,
+        offset_rate,
         wrap_angle(gs.psi_ref + turn),
-        p_d_n,
+        ref.p_d_n,
+        ref.v_ff_n,
     )

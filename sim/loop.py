@@ -198,9 +198,11 @@ def apply_command(state: SimState, command: cmd.Command, params: SimParams) -> S
     if isinstance(command, cmd.SetHeadingMode):
         return replace(state, guidance=replace(g, heading_mode=command.mode))
     if isinstance(command, cmd.SetPositionMode):
-        p_t_hat, _ = estimate_at(state.tracker, state.t)
+        p_t_hat, v_t_hat = estimate_at(state.tracker, state.t)
         goal = None if command.goal_n is None else np.array(command.goal_n, float)
-        g = switch_position_mode(params.guidance, g, command.mode, state.x[:3], p_t_hat, goal)
+        g = switch_position_mode(
+            params.guidance, g, command.mode, state.x[:3], params.site, p_t_hat, v_t_hat, goal
+        )
         return replace(state, guidance=g)
     if isinstance(command, cmd.MoveDiver):
         diver = replace(state.diver, p_n=np.array(command.p_n, float))
@@ -264,7 +266,7 @@ def step(
 
     # integrate
     x_next = rk4_step(params.vehicle.plant, x, tau, s.current_n, dt)
-    guidance = advance(gp, s.guidance, psi_target, gamma_dot, ref.p_d_n, dt)
+    guidance = advance(gp, s.guidance, psi_target, gamma_dot, ref, dt)
     next_state = SimState(
         s.k + 1,
         (s.k + 1) * dt,

@@ -204,8 +204,8 @@ class Gains:
 
     lambda_p: Annotated[float, _in(0.05, 2.0, "m/s, bound of the feedback velocity (16)")] = 0.5
     k_p: Annotated[float, _in(0.01, 5.0, "1/s, position gain (16)")] = 0.25
-    k_gamma: Annotated[float, _in(0.0, 10.0, "path-parameter gain (17)")] = 0.1
-    rho_gamma: Annotated[float, _in(0.0, 5.0, "bound of the gamma correction (17)")] = 0.8
+    k_gamma: Annotated[float, _in(0.0, 10.0, "path-parameter gain (17)")] = 0.05
+    rho_gamma: Annotated[float, _in(0.0, 5.0, "bound of the gamma correction (17)")] = 2.0
     k_gamma_tilde: Annotated[float, _in(0.01, 10.0, "1/rad, (17)")] = 2.0
     qqt: tuple[Qqt, Qqt, Qqt] = (1.0, 1.5, 2.0)  # distinct values: Assumption 1
     k_omega: Annotated[float, _in(0.01, 5.0, "1/s, K_omega = k_omega I (25)")] = 1.0

@@ -1,0 +1,62 @@
+"""Inner loop, eq. (28)-(32), and the current observer (Section V-D)."""
+
+import numpy as np
+
+from sim.config import preset, with_changes
+from sim.control import inner_loop
+from sim.frames import quat_to_rot, rot_to_quat, rot_zyx
+from sim.log import INDEX
+from sim.params import Gains, VehicleParams
+from sim.runner import run
+from sim.vehicle import rk4_step
+
+VP = VehicleParams()
+GAINS = Gains()
+
+
+def test_velocity_error_decays_at_least_at_the_rate_of_eq32():
+    """Exact model: M de/dt = -(K_d + D(nu_r)) e, so each axis decays at least at
+    kd_bandwidth + d_lin/m, and V_d = e'Me/2 at least at 2 lambda_min(K_d + D(0)) /
+    lambda_max(M)."""
+    nu_d = np.array([0.3, -0.1, 0.15, 0.0, 0.0, 0.1])
+    x = np.concatenate(([0, 0, 10.0], rot_to_quat(rot_zyx(0.05, -0.05, 0.3)), np.zeros(6)))
+    x[7:] = nu_d + np.array([-0.3, 0.2, -0.2, 0.1, -0.1, 0.2])
+    dt, m = 0.001, VP.m_diag
+    axis_rate = GAINS.kd_bandwidth + np.asarray(VP.d_lin) / m
+    k_d = GAINS.kd_bandwidth * m
+    v_rate = 2 * np.min(k_d + np.asarray(VP.d_lin)) / np.max(m)
+    e0 = x[7:] - nu_d
+    v0 = 0.5 * e0 @ (m * e0)
+    for k in range(1, 3001):
+        tau = inner_loop(VP, GAINS, nu_d, x[7:], quat_to_rot(x[3:7]), np.zeros(6))
+        x = rk4_step(VP.plant, x, tau, np.zeros(3), dt)
+        e = x[7:] - nu_d
+        t = k * dt
+        floor = 1e-4  # tau is held over each step while g(eta) turns with the vehicle
+        assert np.all(np.abs(e) <= np.abs(e0) * np.exp(-axis_rate * t) * 1.01 + floor)
+        assert 0.5 * e @ (m * e) <= v0 * np.exp(-v_rate * t) * 1.01 + floor**2
+    assert np.max(np.abs(e)) < 1e-4
+
+
+def current_error(log):
+    est = log.data[: log.n, [INDEX[f"current_hat_{a}"] for a in "xyz"]]
+    true = log.data[: log.n, [INDEX[f"current_{a}"] for a in "xyz"]]
+    return log.column("t"), np.linalg.norm(est - true, axis=1)
+
+
+def test_observer_converges_with_the_exact_model():
+    params = with_changes(
+        preset("paper").params,
+        {"model_error": 0.0, "duration": 150.0, "current.v_n": (0.2, -0.15, 0.05)},
+    )
+    t, err = current_error(run(params))
+    assert err[0] > 0.2
+    assert err[t > 100].max() < 0.005
+    assert err[t > 140].max() < err[(t > 60) & (t < 80)].max()  # still shrinking
+
+
+def test_observer_error_stays_bounded_with_ten_percent_model_error():
+    for seed in range(3):
+        params = with_changes(preset("paper").params, {"seed": seed, "duration": 150.0})
+        t, err = current_error(run(params))
+        assert err[t > 60].max() < 0.05

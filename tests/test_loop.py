@@ -1,0 +1,175 @@
+"""The closed loop: determinism, modes and gestures, bumpless transitions, faults."""
+
+import math
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from sim import commands as cmd
+from sim.config import preset, with_changes
+from sim.loop import init_state, step
+from sim.params import HeadingMode, PositionMode
+from sim.runner import run
+
+PAPER = preset("paper").params
+
+
+def test_same_seed_same_bits_other_seed_other_run():
+    short = with_changes(PAPER, {"duration": 20.0})
+    a, b = run(short).rows(), run(short).rows()
+    assert np.array_equal(a, b)
+    c = run(with_changes(short, {"seed": 1})).rows()
+    assert not np.array_equal(a, c)
+
+
+def test_sim_core_never_imports_the_ui():
+    code = "import sim.cli, sim.runner, sim.report, sys; print('viser' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+class Loop:
+    """A running loop that records what each step reports."""
+
+    def __init__(self, params=PAPER, seed=0):
+        self.params, self.rng = params, np.random.default_rng(seed)
+        self.state = init_state(params, self.rng)
+        self.outputs = []
+
+    def run_for(self, seconds, command=None):
+        for k in range(round(seconds / self.params.dt)):
+            self.state, out = step(self.state, command if k == 0 else None, self.params, self.rng)
+            self.outputs.append(out)
+        return self.outputs[-1]
+
+
+GESTURE_MODES = {  # in an order where each gesture changes the mode
+    cmd.Gesture.STAY: ("position_mode", PositionMode.HOLD),
+    cmd.Gesture.FOLLOW_ME: ("position_mode", PositionMode.FOLLOW),
+    cmd.Gesture.GO_TO_SITE: ("position_mode", PositionMode.GO_TO),
+    cmd.Gesture.LOOK_AT_ME: ("heading_mode", HeadingMode.FACE_DIVER),
+    cmd.Gesture.POINT_TO_SITE: ("heading_mode", HeadingMode.FACE_SITE),
+    cmd.Gesture.LEAD_THE_WAY: ("heading_mode", HeadingMode.ALONG_TRACK),
+    cmd.Gesture.OK: ("heading_mode", HeadingMode.AUTO),
+}
+
+
+def test_every_gesture_reaches_its_mode_and_references_stay_continuous():
+    """Mode changes are bumpless: at each switch the reference position, heading and
+    velocity move no more than in an ordinary step (fixes, at whole seconds, are avoided:
+    a fix moves the diver estimate and so p_d, by design of eq. (11))."""
+    loop = Loop()
+    loop.run_for(60.5)
+    switches = []
+    for gesture, (field, mode) in GESTURE_MODES.items():
+        start = len(loop.outputs)
+        switches.append(start)
+        loop.run_for(15.0, cmd.DiverGesture(gesture))
+        assert getattr(loop.outputs[start], field) is mode
+        assert getattr(loop.outputs[start - 1], field) is not mode
+    dt = PAPER.dt
+    for k in switches:
+        before, after = loop.outputs[k - 1], loop.outputs[k]
+        assert np.linalg.norm(after.p_d - before.p_d) < 0.01
+        assert np.linalg.norm(after.nu_d[:3] - before.nu_d[:3]) < 0.02
+        assert abs(after.psi_ref - before.psi_ref) <= PAPER.guidance.heading_rate_max * dt + 1e-12
+    psi_ref = np.array([o.psi_ref for o in loop.outputs])
+    turns = np.abs((np.diff(psi_ref) + math.pi) % (2 * math.pi) - math.pi)
+    assert np.max(turns) <= PAPER.guidance.heading_rate_max * dt + 1e-12
+
+
+def test_go_to_site_arrives_and_holds_there_facing_the_diver_on_request():
+    loop = Loop()
+    loop.run_for(5.0, cmd.DiverGesture(cmd.Gesture.GO_TO_SITE))
+    out = loop.run_for(150.0)
+    assert np.linalg.norm(out.eta[:3] - PAPER.site) < 0.3
+    out = loop.run_for(30.0, cmd.DiverGesture(cmd.Gesture.LOOK_AT_ME))
+    bearing = math.atan2(*(out.diver_p_hat - out.eta[:3])[1::-1])
+    assert abs((out.eta[5] - bearing + math.pi) % (2 * math.pi) - math.pi) < math.radians(5)
+
+
+def test_stay_holds_the_position_where_it_was_commanded():
+    loop = Loop()
+    here = loop.run_for(60.0).eta[:3]
+    loop.run_for(1.0, cmd.DiverGesture(cmd.Gesture.STAY))
+    positions = np.array([o.eta[:3] for o in loop.outputs[-100:]])
+    out = loop.run_for(60.0)
+    assert np.linalg.norm(out.eta[:3] - here) < 0.5
+    assert out.range > 4.0 + 2.0  # the diver swims away meanwhile
+    assert np.all(np.linalg.norm(positions - here, axis=1) < 0.5)
+
+
+def test_go_to_a_given_point():
+    loop = Loop()
+    goal = (20.0, 20.0, 25.0)
+    out = loop.run_for(120.0, cmd.SetPositionMode(PositionMode.GO_TO, goal))
+    assert np.linalg.norm(out.eta[:3] - np.array(goal)) < 0.3
+    assert np.allclose(out.p_d_site, goal)
+
+
+def test_moved_and_swimming_diver_is_found_again():
+    loop = Loop()
+    loop.run_for(60.0)
+    loop.run_for(1.0, cmd.MoveDiver((0.0, 20.0, 15.0)))
+    out = loop.run_for(90.0, cmd.SetDiverVelocity((0.0, -0.2, 0.0)))
+    assert np.allclose(out.diver_v, (0.0, -0.2, 0.0))
+    assert np.linalg.norm(out.diver_p_hat - out.diver_p) < 1.0
+    assert abs(out.range - 4.0) < 1.0
+
+
+def test_a_numerical_fault_stops_the_loop_without_raising():
+    loop = Loop()
+    loop.run_for(1.0)
+    bad = loop.state.x.copy()
+    bad[7] = np.nan
+    loop.state = replace(loop.state, x=bad)
+    loop.run_for(0.05)
+    assert loop.state.fault is not None and "numerical fault" in loop.state.fault
+    frozen_t = loop.state.t
+    loop.run_for(0.05)
+    assert loop.state.t == frozen_t
+
+
+def test_realistic_usbl_delays_drops_and_blinds():
+    params = with_changes(PAPER, {"sensors.usbl_model": "realistic", "sensors.dropout_prob": 0.3})
+    loop = Loop(params)
+    loop.run_for(100.0)
+    tracker = loop.state.tracker
+    assert tracker.n_missed > 10 and tracker.n_accepted > 40
+    last = loop.state.last_event
+    assert last.t_arrival - last.t_meas == pytest.approx(2 * 4.0 / 1500.0, rel=0.3)
+    blind = with_changes(
+        PAPER,
+        {
+            "sensors.usbl_model": "realistic",
+            "sensors.blind_cone_deg": 89.0,
+            "sensors.dropout_prob": 0.0,
+            "initial.eta0": (5, 5, 40, 0, 0, 0),
+        },
+    )
+    loop = Loop(blind)
+    loop.run_for(5.0)  # the diver is straight above: every ping falls in the blind cone
+    assert loop.state.tracker.n_accepted == 0 and loop.state.tracker.n_missed >= 4
+
+
+def test_paper_scenario_reproduces_section_vi():
+    """Paper, Section VI: range held at about 4 m (max error about 0.5 m), heading to the
+    site. Our figures over 5 seeds: RMS 0.23 m, max 0.64 - 0.75 m: the paper's filter
+    (R = 0.1 m^2 against a true 0.16 m^2, sigma_q = 0.1) leaves a 0.3 m RMS radial error in
+    the diver estimate, which no controller can remove (see README, "Paper figures")."""
+    for seed in range(5):
+        params = with_changes(PAPER, {"seed": seed})
+        log = run(params)
+        t, rng = log.column("t"), log.column("range")
+        converged = t[np.argmax(np.abs(rng - 4.0) <= 0.25)]
+        assert converged < 45.0
+        after = np.abs(rng[t >= converged] - 4.0)
+        assert np.mean(after <= 0.5) > 0.9  # within 4 +- 0.5 m 90 % of the time
+        assert after.max() < 0.8
+        assert np.sqrt(np.mean(after**2)) < 0.3
+        bearing = np.arctan2(params.site[1] - log.column("y"), params.site[0] - log.column("x"))
+        heading_error = np.abs((log.column("psi") - bearing + np.pi) % (2 * np.pi) - np.pi)
+        assert np.degrees(heading_error[t > 60].max()) < 5.0
