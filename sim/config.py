@@ -89,13 +89,27 @@ def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _section_fields(loc: tuple) -> list[str]:
+    """The field names allowed in the section that holds loc."""
+    cls: Any = SimParams
+    for part in loc[:-1]:
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        if part not in fields or not dataclasses.is_dataclass(fields[part].default_factory):
+            return []
+        cls = fields[part].default_factory
+    return [f.name for f in dataclasses.fields(cls)]
+
+
 def _problems(error: ValidationError) -> list[str]:
     lines = []
     for e in error.errors():
         where = ".".join(str(part) for part in e["loc"]) or "(top level)"
         value = e.get("input")
         shown = repr(value) if not isinstance(value, dict) else "{...}"
-        lines.append(f"{where} = {shown}: {e['msg']}")
+        message = e["msg"]
+        if e["type"] == "unexpected_keyword_argument":
+            message = "unknown field; allowed: " + ", ".join(_section_fields(e["loc"]))
+        lines.append(f"{where} = {shown}: {message}")
     return lines
 
 
@@ -141,7 +155,14 @@ def _read(path: Path) -> dict[str, Any]:
 def load_file(path: str | Path) -> Scenario:
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(str(path), [f"file {str(path)!r} does not exist"])
+        presets = ", ".join(PRESETS)
+        raise ConfigError(
+            str(path),
+            [
+                f"no preset or file named {str(path)!r}: presets are {presets}; "
+                "files end in .toml, .json, .yaml or .yml"
+            ],
+        )
     data = _read(path)
     base_name = data.pop("preset", "paper")
     name = str(data.pop("name", path.stem))

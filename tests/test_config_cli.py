@@ -1,0 +1,115 @@
+"""Scenario configuration and the `auv-sim` command line."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sim.cli import main
+from sim.config import PRESETS, ConfigError, field_range, load, preset, validate, with_changes
+from sim.log import COLUMNS
+
+
+def test_every_preset_is_valid_and_paper_is_section_vi():
+    for name in PRESETS:
+        assert preset(name).params.dt == 0.01
+    p = preset("paper").params
+    assert p.initial.eta0 == (15.0, 15.0, 30.0, 0.0, 0.0, 0.0) and p.initial.nu0 == (0.0,) * 6
+    assert p.diver.p0_n == (5.0, 5.0, 20.0) and p.diver.v0_n == (0.1, 0.1, 0.0)
+    assert p.sensors.sigma_xyz == 0.4 and p.sensors.period_s == 1.0
+    assert p.model_error == 0.1 and p.filter.sigma_q == 0.1 and p.filter.r_diag == (0.1,) * 3
+    assert p.guidance.r_safe == 4.0 and np.linalg.norm(p.current.v_n) > 0
+
+
+def test_bad_values_are_named_with_value_and_rule():
+    with pytest.raises(ConfigError) as error:
+        validate(
+            {
+                "gains": {"k_p": -1, "k_omega": "fast"},
+                "sensors": {"usbl_model": "sonar"},
+                "bogus": 3,
+                "guidance": {"site_n": [1, 2]},
+            }
+        )
+    text = "\n".join(error.value.problems)
+    assert "gains.k_p = -1: Input should be greater than or equal to 0.01" in text
+    assert "gains.k_omega = 'fast'" in text
+    assert "sensors.usbl_model = 'sonar': Input should be 'paper' or 'realistic'" in text
+    assert "bogus = 3: unknown field; allowed: dt, duration, seed" in text
+    assert "guidance.site_n" in text
+    assert len(error.value.problems) == 5
+
+
+def test_non_finite_and_out_of_range_changes_leave_params_untouched():
+    p = preset("paper").params
+    for change in ({"gains.k_p": float("nan")}, {"guidance.r_safe": 1e9}, {"gains.nope": 1}):
+        with pytest.raises(ConfigError):
+            with_changes(p, change)
+    assert p.gains.k_p == preset("paper").params.gains.k_p
+    assert with_changes(p, {"gains.k_p": 0.5}).gains.k_p == 0.5
+    assert field_range("gains.k_p") == (0.01, 5.0)
+
+
+@pytest.mark.parametrize(
+    "suffix,text",
+    [
+        (".toml", 'preset = "paper"\nname = "t"\nduration = 30\n[gains]\nk_p = 0.3\n'),
+        (".json", '{"duration": 30, "gains": {"k_p": 0.3}}'),
+        (".yaml", "duration: 30\ngains:\n  k_p: 0.3\n"),
+    ],
+)
+def test_files_load_in_three_formats(tmp_path, suffix, text):
+    path = tmp_path / f"s{suffix}"
+    path.write_text(text)
+    scenario = load(str(path))
+    assert scenario.params.duration == 30 and scenario.params.gains.k_p == 0.3
+    assert scenario.params.initial.eta0 == preset("paper").params.initial.eta0
+
+
+def test_cli_run_writes_csv_metrics_and_report(tmp_path):
+    assert main(["run", "--duration", "40", "--seed", "3", "--out", str(tmp_path)]) == 0
+    header = (tmp_path / "run.csv").read_text().splitlines()[0].split(",")
+    assert header[0] == "t [s]" and "range [m]" in header and len(header) == len(COLUMNS)
+    rows = np.loadtxt(tmp_path / "run.csv", delimiter=",", skiprows=1)
+    assert rows.shape == (400, len(COLUMNS)) and rows[-1, 0] == pytest.approx(39.9)
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    for key in (
+        "range_mean_m",
+        "range_max_abs_error_m",
+        "range_rmse_m",
+        "convergence_time_s",
+        "heading_error_to_site_final_deg",
+        "current_estimate_error_final_mps",
+        "diver_position_rmse_m",
+        "thruster_saturation_fraction",
+    ):
+        assert np.isfinite(metrics[key]), key
+    assert (tmp_path / "report.png").stat().st_size > 50_000
+    assert not list(tmp_path.glob("*.part*"))
+
+
+def run_cli(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "sim.cli", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_cli_rejects_bad_input_without_a_traceback(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[gains]\nk_p = 99\n[diver]\nspeed = 1\n")
+    out = run_cli("validate", str(bad))
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert "gains.k_p = 99" in out.stderr and "diver.speed" in out.stderr
+    out = run_cli("run", "--scenario", "nosuch", "--out", str(tmp_path / "o"))
+    assert out.returncode == 2 and "presets are paper, realistic_usbl" in out.stderr
+    assert not (tmp_path / "o").exists()
+    out = run_cli("run", "--duration", "-5", "--out", str(tmp_path / "o"))
+    assert out.returncode == 2 and "duration = -5.0" in out.stderr
+    broken = tmp_path / "broken.json"
+    broken.write_text("{not json")
+    out = run_cli("validate", str(broken))
+    assert out.returncode == 2 and "not valid JSON" in out.stderr
+    out = run_cli("scenarios")
+    assert out.returncode == 0 and all(name in out.stdout for name in PRESETS)
