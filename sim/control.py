@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.frames import vee
 from sim.params import Gains, VehicleParams
 from sim.vehicle import coriolis_vector, damping_diag, restoring
 
@@ -42,11 +41,6 @@ class PathReference:
     gamma_tilde: float  # gamma - gamma_d, eq. (15a), wrapped to [-pi, pi)
 
 
-def position_error(p_n: np.ndarray, R_nb: np.ndarray, p_d_n: np.ndarray) -> np.ndarray:
-    """e_p = R_v^T (p - p_d), eq. (13)."""
-    return R_nb.T @ (p_n - p_d_n)
-
-
 def outer_loop(
     gains: Gains,
     ref: PathReference,
@@ -54,11 +48,17 @@ def outer_loop(
     R_nb: np.ndarray,
     current_hat_n: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, float]:
-    """(v_d, e_p, gamma_dot) of eq. (35) and (36), with V_c replaced by its estimate."""
-    e_p = position_error(p_n, R_nb, ref.p_d_n)
-    lam = gains.lambda_p
-    v_d = -lam * saturate((gains.k_p / lam) * e_p) - R_nb.T @ (current_hat_n - ref.v_ff_n)  # (35)
-    coupling = float(e_p @ (R_nb.T @ ref.dpd_dgamma_n))  # e_p^T R_v^T R_t dp_d^t/dgamma
+    """(v_d, e_p, gamma_dot) of eq. (35) and (36), with V_c replaced by its estimate.
+
+    Evaluated in {N} and rotated once: sigma(x) depends on x through |x| only, so
+    sigma(R^T x) = R^T sigma(x), and e_p^T R_v^T R_t dp/dgamma = (p - p_d)^T dp_d/dgamma.
+    """
+    d = p_n - ref.p_d_n
+    e_p = R_nb.T @ d  # (13)
+    lam, k = gains.lambda_p, gains.k_p
+    feedback = -k * d / math.sqrt(1.0 + (k / lam) ** 2 * float(d @ d))  # -lam sigma(k/lam e)
+    v_d = R_nb.T @ (feedback - current_hat_n + ref.v_ff_n)  # (35)
+    coupling = float(d @ ref.dpd_dgamma_n)
     gamma_dot = ref.gamma_dot_d - gains.k_gamma * (
         gains.rho_gamma * saturate(gains.k_gamma_tilde * ref.gamma_tilde) - coupling
     )  # (36)
@@ -79,13 +79,22 @@ def path_lyapunov(gains: Gains, e_p: np.ndarray, gamma_tilde: float) -> float:
 def attitude_error(gains: Gains, R_nb: np.ndarray, R_d: np.ndarray) -> tuple[np.ndarray, float]:
     """(R_e, V_Theta): R_e = R_v^T R_d, eq. (21); V_Theta = tr((I - R_e) Q Q^T), eq. (23)/(26)."""
     R_e = R_nb.T @ R_d
-    return R_e, float(np.dot(gains.qqt, 1.0 - np.diagonal(R_e)))  # Q Q^T diagonal
+    q1, q2, q3 = gains.qqt  # Q Q^T is diagonal
+    return R_e, q1 * (1.0 - R_e[0, 0]) + q2 * (1.0 - R_e[1, 1]) + q3 * (1.0 - R_e[2, 2])
 
 
 def attitude_loop(gains: Gains, R_e: np.ndarray) -> np.ndarray:
-    """omega_d = K_omega S^{-1}(R_e Q Q^T - Q Q^T R_e^T), eq. (25) / (34)."""
-    A = R_e @ gains.qqt_matrix
-    return gains.k_omega * vee(A - A.T)
+    """omega_d = K_omega S^{-1}(R_e Q Q^T - Q Q^T R_e^T), eq. (25) / (34).
+
+    With Q Q^T = diag(q), A = R_e Q Q^T has A_ij = R_e,ij q_j and S^{-1}(A - A^T) =
+    (A_21 - A_12, A_02 - A_20, A_10 - A_01).
+    """
+    (_, r01, r02), (r10, _, r12), (r20, r21, _) = R_e.tolist()
+    q0, q1, q2 = gains.qqt
+    k = gains.k_omega
+    return np.array(
+        (k * (r21 * q1 - r12 * q2), k * (r02 * q2 - r20 * q0), k * (r10 * q0 - r01 * q1))
+    )
 
 
 def inner_loop(

@@ -49,6 +49,12 @@ def rot_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
     )
 
 
+def rot_z(psi: float) -> np.ndarray:
+    """R_nb of a pure yaw psi (= rot_zyx(0, 0, psi))."""
+    c, s = math.cos(psi), math.sin(psi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 def euler_zyx(R: np.ndarray) -> np.ndarray:
     """(phi, theta, psi) of R_nb, the inverse of rot_zyx away from theta = +-pi/2."""
     theta = -math.asin(max(-1.0, min(1.0, R[2, 0])))
@@ -57,14 +63,14 @@ def euler_zyx(R: np.ndarray) -> np.ndarray:
 
 def quat_to_rot(q: Vec) -> np.ndarray:
     """R_nb of a unit quaternion q = (w, x, y, z)."""
-    w, x, y, z = q
+    w, x, y, z = q.tolist()
     return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+        (
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        )
+    ).reshape(3, 3)  # fmt: skip
 
 
 def rot_to_quat(R: np.ndarray) -> np.ndarray:

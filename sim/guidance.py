@@ -28,6 +28,8 @@ from sim.params import GuidanceParams, HeadingMode, PositionMode
 
 TRANSITION_SPEED = 0.3  # m/s, the fastest a transition offset shrinks
 _MIN_BEARING_DISTANCE = 0.5  # m: closer than this a bearing is not defined; hold heading
+_ZERO = np.zeros(3)
+_ZERO.setflags(write=False)
 
 
 @dataclass(frozen=True)
@@ -100,7 +102,7 @@ def switch_position_mode(
     new = GuidanceState(
         mode, gs.heading_mode, gamma, goal, zero, zero, gs.psi_ref, gs.p_d_last_n, gs.v_ff_last_n
     )
-    ref, _ = path_reference(gp, new, site_n, p_t_hat_n, v_t_hat_n)
+    ref = path_reference(gp, new, site_n, p_t_hat_n, v_t_hat_n)
     return replace(
         new, offset_n=gs.p_d_last_n - ref.p_d_n, offset_rate_n=gs.v_ff_last_n - ref.v_ff_n
     )
@@ -112,25 +114,32 @@ def path_reference(
     site_n: np.ndarray,
     p_t_hat_n: np.ndarray,
     v_t_hat_n: np.ndarray,
-) -> tuple[PathReference, np.ndarray]:
-    """(reference for the outer loop, p_d(gamma_d) for display)."""
+) -> PathReference:
+    """The reference of the outer loop in the current position mode."""
     if gs.position_mode is not PositionMode.FOLLOW:
-        ref = PathReference(gs.goal_n + gs.offset_n, gs.offset_rate_n, np.zeros(3), 0.0, 0.0)
-        return ref, gs.goal_n
+        return PathReference(gs.goal_n + gs.offset_n, gs.offset_rate_n, np.zeros(3), 0.0, 0.0)
     gamma_d, gamma_dot_d = site_gamma(site_n, p_t_hat_n, v_t_hat_n, gs.gamma)
     p_t, dp_dgamma = circle_point(gp.r_safe, gs.gamma)
     p_d = p_t_hat_n + p_t + gs.offset_n  # (11), R_t = I
     v_ff = v_t_hat_n + dp_dgamma * gamma_dot_d + gs.offset_rate_n  # (12) at gamma_dot_d, w_t = 0
     gamma_tilde = wrap_angle(gs.gamma - gamma_d)  # (15a) on the circle
-    ref = PathReference(p_d, v_ff, dp_dgamma, gamma_dot_d, gamma_tilde)
-    return ref, p_t_hat_n + circle_point(gp.r_safe, gamma_d)[0]
+    return PathReference(p_d, v_ff, dp_dgamma, gamma_dot_d, gamma_tilde)
+
+
+def site_point(gp: GuidanceParams, gs: GuidanceState, gamma_d: float, p_t_hat_n: np.ndarray):
+    """p_d(gamma_d), the path point closest to the mission site; the goal in R2 modes."""
+    if gs.position_mode is not PositionMode.FOLLOW:
+        return gs.goal_n
+    return p_t_hat_n + circle_point(gp.r_safe, gamma_d)[0]
 
 
 def _offset_step(
     gp: GuidanceParams, offset_n: np.ndarray, rate_n: np.ndarray, dt: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Critically damped decay of the offset: d2/dt2 = -w^2 offset - 2 w rate, w = 1/blend_time,
-    with |rate| capped at TRANSITION_SPEED (semi-implicit Euler)."""
+    with |rate| capped at TRANSITION_SPEED (semi-implicit Euler); below a micrometre it is 0."""
+    if float(offset_n @ offset_n + rate_n @ rate_n) < 1e-12:
+        return _ZERO, _ZERO
     w = 1.0 / gp.blend_time
     rate = rate_n - dt * (w * w * offset_n + 2.0 * w * rate_n)
     speed = math.sqrt(float(rate @ rate))

@@ -30,13 +30,14 @@ from sim.control import (
     path_lyapunov,
 )
 from sim.diver import DiverState, step_diver
-from sim.frames import euler_zyx, quat_to_rot, rot_to_quat, rot_zyx
+from sim.frames import euler_zyx, quat_to_rot, rot_to_quat, rot_z, rot_zyx
 from sim.guidance import (
     GuidanceState,
     advance,
     heading_target,
     initial_guidance,
     path_reference,
+    site_point,
     switch_position_mode,
 )
 from sim.observer import ObserverState, step_observer
@@ -46,6 +47,8 @@ from sim.sensors import UsblEvent, dvl_velocity, ping
 from sim.tracking import TrackerState, covariance_diag_at, estimate_at, initial_tracker, process_fix
 from sim.vehicle import allocate, rk4_step
 
+_ZERO6 = np.zeros(6)
+_ZERO6.setflags(write=False)
 _MAX_SPEED = 20.0  # m/s or rad/s: beyond this the integration has blown up
 
 
@@ -83,21 +86,38 @@ class Outputs:
     diver_p_hat: np.ndarray
     diver_v_hat: np.ndarray
     ref: PathReference
-    p_d_site: np.ndarray  # p_d(gamma_d), the path point closest to the site (or the R2 goal)
-    gamma: float
+    guidance: GuidanceState  # modes, gamma, psi_ref at t
     e_p: np.ndarray  # (3,) body, eq. (13)
     R_e: np.ndarray  # attitude error, eq. (21)
     v_theta: float  # V_Theta, eq. (26)
-    psi_ref: float
     nu_d: np.ndarray  # (6,) velocity reference relative to the water
     tau: np.ndarray  # (6,) applied wrench
     thrust: np.ndarray  # (8,) thruster forces, N
     saturation: float  # allocation ratio; above 1 the command was scaled down
     current: np.ndarray  # true V_c
     current_hat: np.ndarray
-    position_mode: PositionMode
-    heading_mode: HeadingMode
     new_fix: np.ndarray | None  # a USBL fix delivered in this step, if any
+
+    @property
+    def position_mode(self) -> PositionMode:
+        return self.guidance.position_mode
+
+    @property
+    def heading_mode(self) -> HeadingMode:
+        return self.guidance.heading_mode
+
+    @property
+    def gamma(self) -> float:
+        return self.guidance.gamma
+
+    @property
+    def psi_ref(self) -> float:
+        return self.guidance.psi_ref
+
+    @cached_property
+    def p_d_site(self) -> np.ndarray:
+        """p_d(gamma_d), the path point closest to the site (or the R2 goal)."""
+        return site_point(self.params.guidance, self.guidance, self.gamma_d, self.diver_p_hat)
 
     @cached_property
     def eta(self) -> np.ndarray:
@@ -231,8 +251,9 @@ def step(
     if t >= next_ping - 1e-9:
         pending += (ping(params.sensors, next_ping, x[:3], R_nb, s.diver.p_n, rng),)
         next_ping += params.sensors.period_s
-    delivered = [e for e in pending if e.t_arrival <= t + 1e-9]
-    pending = tuple(e for e in pending if e.t_arrival > t + 1e-9)
+    delivered = [e for e in pending if e.t_arrival <= t + 1e-9] if pending else ()
+    if delivered:
+        pending = tuple(e for e in pending if e.t_arrival > t + 1e-9)
 
     # estimate
     tracker = s.tracker
@@ -248,10 +269,10 @@ def step(
 
     # guide
     gp = params.guidance
-    ref, p_d_site = path_reference(gp, s.guidance, params.site, p_t_hat, v_t_hat)
+    ref = path_reference(gp, s.guidance, params.site, p_t_hat, v_t_hat)
     v_ground_n = R_nb @ dvl
     psi_target = heading_target(gp, s.guidance, x[:3], ref.p_d_n, v_ground_n, p_t_hat, params.site)
-    R_d = rot_zyx(0.0, 0.0, s.guidance.psi_ref)
+    R_d = rot_z(s.guidance.psi_ref)  # roll and pitch references are zero
 
     # control
     v_d, e_p, gamma_dot = outer_loop(params.gains, ref, x[:3], R_nb, observer.current_hat_n)
@@ -260,7 +281,8 @@ def step(
     R_e, v_theta = attitude_error(params.gains, R_nb, R_d)
     nu_d = np.concatenate((v_d, attitude_loop(params.gains, R_e)))
     nu_r_hat = np.concatenate((dvl - R_nb.T @ observer.current_hat_n, omega))
-    nu_d_dot = (nu_d - s.nu_d_prev) / dt if s.k > 0 else np.zeros(6)
+    use_dot = params.gains.use_accel_feedforward and s.k > 0
+    nu_d_dot = (nu_d - s.nu_d_prev) / dt if use_dot else _ZERO6
     tau_cmd = inner_loop(params.nominal, params.gains, nu_d, nu_r_hat, R_nb, nu_d_dot)
     thrust, tau, ratio = allocate(params.vehicle, tau_cmd)
 
@@ -286,38 +308,17 @@ def step(
     if next_state.fault is not None:
         next_state = replace(state, fault=next_state.fault)
     outputs = Outputs(
-        t,
-        x,
-        R_nb,
-        v_ground_b,
-        s.diver,
-        tracker,
-        params,
-        p_t_hat,
-        v_t_hat,
-        ref,
-        p_d_site,
-        s.guidance.gamma,
-        e_p,
-        R_e,
-        v_theta,
-        s.guidance.psi_ref,
-        nu_d,
-        tau,
-        thrust,
-        ratio,
-        s.current_n,
-        observer.current_hat_n,
-        s.guidance.position_mode,
-        s.guidance.heading_mode,
+        t, x, R_nb, v_ground_b, s.diver, tracker, params, p_t_hat, v_t_hat, ref, s.guidance,
+        e_p, R_e, v_theta, nu_d, tau, thrust, ratio, s.current_n, observer.current_hat_n,
         new_fix,
-    )
+    )  # fmt: skip
     return next_state, outputs
 
 
 def _fault(x: np.ndarray) -> str | None:
-    if not math.isfinite(float(x.sum())):
+    values = x.tolist()
+    if not math.isfinite(sum(values)):
         return "numerical fault: the vehicle state is not finite"
-    if float(np.abs(x[7:13]).max()) > _MAX_SPEED:
+    if max(map(abs, values[7:13])) > _MAX_SPEED:
         return f"numerical fault: vehicle speed above {_MAX_SPEED:g} (integration unstable)"
     return None

@@ -13,6 +13,8 @@ compensates the nominal g.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from sim.frames import skew
@@ -157,17 +159,15 @@ def rk4_step(
     x0, t, c = x.tolist(), tau.tolist(), current_n.tolist()
     h = 0.5 * dt
     k1 = derivative(pc, x0, t, c)
-    k2 = derivative(pc, [a + h * b for a, b in zip(x0, k1, strict=True)], t, c)
-    k3 = derivative(pc, [a + h * b for a, b in zip(x0, k2, strict=True)], t, c)
-    k4 = derivative(pc, [a + dt * b for a, b in zip(x0, k3, strict=True)], t, c)
+    k2 = derivative(pc, [a + h * b for a, b in zip(x0, k1)], t, c)  # noqa: B905 (13 each)
+    k3 = derivative(pc, [a + h * b for a, b in zip(x0, k2)], t, c)  # noqa: B905
+    k4 = derivative(pc, [a + dt * b for a, b in zip(x0, k3)], t, c)  # noqa: B905
     s = dt / 6.0
     x1 = np.array(
-        [
-            a + s * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-            for a, b1, b2, b3, b4 in zip(x0, k1, k2, k3, k4, strict=True)
-        ]
+        [a + s * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x0, k1, k2, k3, k4)]  # noqa: B905
     )
-    x1[3:7] /= np.sqrt(x1[3:7] @ x1[3:7])
+    q = x1[3:7]
+    q /= math.sqrt(q @ q)
     return x1
 
 
@@ -179,7 +179,8 @@ def allocate(vp: VehicleParams, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray
     a value above 1 means the command was scaled by 1/ratio).
     """
     f = vp.allocation_pinv @ tau
-    ratio = max(float(f.max()) / vp.thruster_max_n, float(f.min()) / vp.thruster_min_n, 0.0)
+    forces = f.tolist()
+    ratio = max(max(forces) / vp.thruster_max_n, min(forces) / vp.thruster_min_n, 0.0)
     if ratio > 1.0:
         f = f / ratio
     return f, vp.allocation @ f, ratio

@@ -46,7 +46,7 @@ def closed_loop(p0, gamma0, R0, omega, current, p_t0, v_t, dt=0.1, t_end=300.0):
 
     def f(t, p, gamma, R):
         p_t = p_t0 + v_t * t
-        ref, _ = path_reference(GP, guidance_at(gamma), SITE, p_t, v_t)
+        ref = path_reference(GP, guidance_at(gamma), SITE, p_t, v_t)
         v_d, e_p, gamma_dot = outer_loop(GAINS, ref, p, R, current)
         return R @ v_d + current, gamma_dot, path_lyapunov(GAINS, e_p, ref.gamma_tilde)
 
