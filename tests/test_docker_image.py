@@ -1,0 +1,115 @@
+"""The workshop image's own install and start-up steps, without a Docker engine.
+
+The Dockerfile's RUN pip line installs the repository (as .dockerignore filters it) into a
+fresh virtualenv, its CMD starts the console (on loopback instead of 0.0.0.0), and its
+HEALTHCHECK command must then succeed.
+"""
+
+import json
+import os
+import re
+import shlex
+import shutil
+import socket
+import subprocess
+import time
+import venv
+from fnmatch import fnmatch
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def dockerfile_instructions() -> dict[str, list[str]]:
+    text = (ROOT / "Dockerfile").read_text().replace("\\\n", " ")
+    found: dict[str, list[str]] = {}
+    for line in text.splitlines():
+        match = re.match(r"^(RUN|CMD|HEALTHCHECK|EXPOSE|USER|FROM)\s+(.*)$", line.strip())
+        if match:
+            found.setdefault(match[1], []).append(match[2])
+    return found
+
+
+def copy_context(dest: Path) -> None:
+    """Copy the tracked files of the build context as .dockerignore filters them."""
+    patterns = [
+        p.strip().removeprefix("**/")
+        for p in (ROOT / ".dockerignore").read_text().splitlines()
+        if p.strip() and not p.startswith("#")
+    ]
+    tracked = subprocess.run(
+        ["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.split()
+    for rel in tracked:
+        parts = rel.split("/")
+        if any(fnmatch(part, p) for part in parts for p in patterns):
+            continue
+        target = dest / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / rel, target)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_dockerfile_declares_a_non_root_healthy_console():
+    found = dockerfile_instructions()
+    assert found["FROM"][0].startswith("python:3.11-slim")
+    assert found["EXPOSE"] == ["8080"] and found["USER"][0] not in ("root", "0")
+    assert json.loads(found["CMD"][0]) == ["auv-console", "--host", "0.0.0.0", "--port", "8080"]
+    assert "CMD" in found["HEALTHCHECK"][0]
+
+
+@pytest.mark.timeout(900)
+def test_image_install_and_start_up_steps_in_a_fresh_virtualenv(tmp_path):
+    found = dockerfile_instructions()
+    app = tmp_path / "app"
+    copy_context(app)
+    assert (app / "static" / "bluerov2_heavy.glb").is_file() and not (app / ".git").exists()
+    env_dir = tmp_path / "venv"
+    venv.create(env_dir, with_pip=True)
+    bin_dir = env_dir / "bin"
+    env = {
+        **os.environ,
+        "PATH": f"{bin_dir}:{os.environ['PATH']}",
+        "PIP_DISABLE_PIP_VERSION_CHECK": "1",
+    }
+    env.pop("VIRTUAL_ENV", None)
+    pip_line = next(r for r in found["RUN"] if "pip install" in r)
+    # The image's install line, with /app pointing here; the pip cache may serve wheels.
+    command = shlex.split(pip_line.replace("/app", str(app)).replace("--no-cache-dir", ""))
+    subprocess.run(command, cwd=tmp_path, env=env, check=True, timeout=800, capture_output=True)
+    assert (env_dir / "share" / "auv-diver-console" / "static" / "diver.glb").is_file()
+
+    port = free_port()
+    cmd = json.loads(found["CMD"][0])
+    cmd[cmd.index("0.0.0.0")] = "127.0.0.1"  # network tests stay on loopback
+    cmd[cmd.index("8080")] = str(port)
+    health = json.loads(found["HEALTHCHECK"][0].split("CMD", 1)[1].strip())
+    health = [h.replace("8080", str(port)) for h in health]
+    server = subprocess.Popen(
+        cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            check = subprocess.run(health, cwd=tmp_path, env=env, capture_output=True, timeout=10)
+            if check.returncode == 0:
+                break
+            assert server.poll() is None, server.stdout.read()
+            assert time.monotonic() < deadline, "the health check never passed"
+            time.sleep(1.0)
+    finally:
+        server.terminate()
+        try:
+            out, _ = server.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            server.kill()
+            out, _ = server.communicate()
+    assert server.returncode == 0, out  # a clean stop on SIGTERM
+    assert f"127.0.0.1:{port}" in out
