@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 from sim.config import PRESETS, ConfigError, load, to_dict, validate
-from sim.metrics import metrics
+from sim.log import write_atomic
+from sim.metrics import metrics, metrics_json
 from sim.runner import SimulationError, run
 
 _METRIC_LABELS = {
@@ -71,7 +71,7 @@ def _run(args: argparse.Namespace) -> int:
     figures["wall_time_s"] = wall
     figures["real_time_factor"] = params.duration / wall
     log.write_csv(out / "run.csv")
-    (out / "metrics.json").write_text(json.dumps(figures, indent=2) + "\n")
+    write_atomic(out / "metrics.json", metrics_json(figures).encode())
     if not args.no_report:
         from sim.report import write_report  # matplotlib only when a report is wanted
 

@@ -134,8 +134,15 @@ def preset(name: str) -> Scenario:
 
 
 def _read(path: Path) -> dict[str, Any]:
-    text = path.read_text(encoding="utf-8")
     suffix = path.suffix.lower()
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise ConfigError(
+            str(path), [f"not UTF-8 text ({error.reason} at byte {error.start})"]
+        ) from None
+    except OSError as error:
+        raise ConfigError(str(path), [f"cannot read it: {error.strerror}"]) from None
     try:
         if suffix == ".toml":
             data = tomllib.loads(text)

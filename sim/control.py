@@ -57,12 +57,22 @@ def outer_loop(
     e_p = R_nb.T @ d  # (13)
     lam, k = gains.lambda_p, gains.k_p
     feedback = -k * d / math.sqrt(1.0 + (k / lam) ** 2 * float(d @ d))  # -lam sigma(k/lam e)
-    v_d = R_nb.T @ (feedback - current_hat_n + ref.v_ff_n)  # (35)
+    v_d = _limit(gains, R_nb.T @ (feedback - current_hat_n + ref.v_ff_n))  # (35)
     coupling = float(d @ ref.dpd_dgamma_n)
     gamma_dot = ref.gamma_dot_d - gains.k_gamma * (
         gains.rho_gamma * saturate(gains.k_gamma_tilde * ref.gamma_tilde) - coupling
     )  # (36)
     return v_d, e_p, gamma_dot
+
+
+def _limit(gains: Gains, v_d: np.ndarray) -> np.ndarray:
+    """Scale v_d down, keeping its direction, to the vehicle's surge/sway/heave limits.
+    Beyond the paper: (35) alone is unbounded when its feed-forward is (a fast diver or
+    current); the proof of Proposition 1 assumes no limit."""
+    u, v, w = v_d.tolist()
+    lu, lv, lw = gains.speed_limits
+    excess = max(abs(u) / lu, abs(v) / lv, abs(w) / lw)
+    return v_d / excess if excess > 1.0 else v_d
 
 
 def path_lyapunov(gains: Gains, e_p: np.ndarray, gamma_tilde: float) -> float:
@@ -79,8 +89,8 @@ def path_lyapunov(gains: Gains, e_p: np.ndarray, gamma_tilde: float) -> float:
 def attitude_error(gains: Gains, R_nb: np.ndarray, R_d: np.ndarray) -> tuple[np.ndarray, float]:
     """(R_e, V_Theta): R_e = R_v^T R_d, eq. (21); V_Theta = tr((I - R_e) Q Q^T), eq. (23)/(26)."""
     R_e = R_nb.T @ R_d
-    q1, q2, q3 = gains.qqt  # Q Q^T is diagonal
-    return R_e, q1 * (1.0 - R_e[0, 0]) + q2 * (1.0 - R_e[1, 1]) + q3 * (1.0 - R_e[2, 2])
+    q0, q1, q2 = gains.qqt  # Q Q^T is diagonal
+    return R_e, q0 * (1.0 - R_e[0, 0]) + q1 * (1.0 - R_e[1, 1]) + q2 * (1.0 - R_e[2, 2])
 
 
 def attitude_loop(gains: Gains, R_e: np.ndarray) -> np.ndarray:

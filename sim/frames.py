@@ -28,13 +28,6 @@ def vee(A: np.ndarray) -> np.ndarray:
     return np.array([A[2, 1], A[0, 2], A[1, 0]])
 
 
-def cross(a: Vec, b: Vec) -> np.ndarray:
-    """a x b for 3-vectors (faster than np.cross on tiny arrays)."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
-
-
 def rot_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
     """R_nb from Fossen's zyx Euler angles (roll phi, pitch theta, yaw psi)."""
     cphi, sphi = math.cos(phi), math.sin(phi)

@@ -58,15 +58,19 @@ def closest_gamma(point_n: np.ndarray, centre_n: np.ndarray, fallback: float) ->
 
 
 def site_gamma(
-    site_n: np.ndarray, p_t_n: np.ndarray, v_t_n: np.ndarray, fallback: float
+    site_n: np.ndarray, p_t_n: np.ndarray, v_t_n: np.ndarray, fallback: float, r_reg: float
 ) -> tuple[float, float]:
-    """(gamma_d, gamma_dot_d): the angle of the site seen from the diver and its rate for
-    a fixed site and a diver moving at v_t (d/dt atan2(dy, dx) with d = p_m - p_t)."""
+    """(gamma_d, gamma_dot_d): the angle of the site seen from the diver and its rate for a
+    fixed site and a diver moving at v_t (d/dt atan2(dy, dx) with d = p_m - p_t).
+
+    Beyond the paper: the rate is regularised, (dy v_x - dx v_y) / (rho^2 + r_reg^2), so it
+    stays below |v_t| / (2 r_reg) when the diver swims over the site (where the closest point
+    is undefined); 25 m from the site and r_reg = 4 m it differs by 2.5 %. r_reg = 0 is (12).
+    """
     dx, dy = site_n[0] - p_t_n[0], site_n[1] - p_t_n[1]
     rho2 = dx * dx + dy * dy
-    if rho2 < 1e-6:
-        return fallback, 0.0
-    return math.atan2(dy, dx), (dy * v_t_n[0] - dx * v_t_n[1]) / rho2
+    gamma_d = math.atan2(dy, dx) if rho2 > 1e-12 else fallback
+    return gamma_d, (dy * v_t_n[0] - dx * v_t_n[1]) / (rho2 + r_reg * r_reg)
 
 
 def initial_guidance(
@@ -118,7 +122,7 @@ def path_reference(
     """The reference of the outer loop in the current position mode."""
     if gs.position_mode is not PositionMode.FOLLOW:
         return PathReference(gs.goal_n + gs.offset_n, gs.offset_rate_n, np.zeros(3), 0.0, 0.0)
-    gamma_d, gamma_dot_d = site_gamma(site_n, p_t_hat_n, v_t_hat_n, gs.gamma)
+    gamma_d, gamma_dot_d = site_gamma(site_n, p_t_hat_n, v_t_hat_n, gs.gamma, gp.site_rate_radius)
     p_t, dp_dgamma = circle_point(gp.r_safe, gs.gamma)
     p_d = p_t_hat_n + p_t + gs.offset_n  # (11), R_t = I
     v_ff = v_t_hat_n + dp_dgamma * gamma_dot_d + gs.offset_rate_n  # (12) at gamma_dot_d, w_t = 0

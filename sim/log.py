@@ -1,4 +1,4 @@
-"""A preallocated, named signal log of `Outputs`, written as CSV or NPZ.
+"""A preallocated, named signal log of `Outputs`, written as CSV.
 
 Each column is one scalar signal with its unit; `SIGNALS` is the single table of them.
 Rows are filled in place (no per-step growth), one per `log_every` steps.
@@ -40,11 +40,12 @@ SIGNALS: tuple[tuple[tuple[str, ...], str, object], ...] = (
     (("attitude_error", "psi_ref"), "rad", lambda o: (o.attitude_error, o.psi_ref)),
     (("v_theta",), "1", lambda o: o.v_theta),
     (("u_d", "v_d", "w_d"), "m/s", lambda o: o.nu_d[:3]),
-    (("p_d_rate", "q_d", "r_d"), "rad/s", lambda o: o.nu_d[3:]),
+    (("p_ref", "q_ref", "r_ref"), "rad/s", lambda o: o.nu_d[3:]),
     (("tau_X", "tau_Y", "tau_Z"), "N", lambda o: o.tau[:3]),
     (("tau_K", "tau_M", "tau_N"), "N m", lambda o: o.tau[3:]),
     (tuple(f"thrust_{i}" for i in range(1, 9)), "N", lambda o: o.thrust),
     (("saturation",), "1", lambda o: o.saturation),
+    (("saturated_steps",), "count", lambda o: o.saturated_steps),
     (tuple(f"current_{a}" for a in _XYZ), "m/s", lambda o: o.current),
     (tuple(f"current_hat_{a}" for a in _XYZ), "m/s", lambda o: o.current_hat),
     (("range",), "m", lambda o: o.range),
@@ -110,17 +111,10 @@ class Log:
         return buffer.getvalue()
 
     def write_csv(self, path: Path) -> None:
-        _atomic_write(path, self.csv_text().encode())
-
-    def write_npz(self, path: Path) -> None:
-        buffer = io.BytesIO()
-        np.savez_compressed(
-            buffer, columns=np.array(COLUMNS), units=np.array(UNITS), data=self.rows()
-        )
-        _atomic_write(path, buffer.getvalue())
+        write_atomic(path, self.csv_text().encode())
 
 
-def _atomic_write(path: Path, content: bytes) -> None:
+def write_atomic(path: Path, content: bytes) -> None:
     """Write to a temporary file beside `path`, then rename: never a half-written file."""
     tmp = path.with_name(path.name + ".part")
     tmp.write_bytes(content)

@@ -7,9 +7,11 @@ attitude (34), inner loop (33), thrust allocation), integrate (RK4 plant, diver,
 Outputs describe time t: the state before integration and the signals computed from it.
 
 SimState fields: k (step index), t (s), x (13,) plant state (see sim.vehicle), diver,
-current_n (true V_c), tracker, observer, guidance, next_ping_t (s), pending (USBL events in
-flight), last_event (the last delivered USBL event), tau_applied (6,) the wrench of the
-last step, nu_d_prev (6,), fault (a message once a numerical fault stopped the loop).
+current_n (true V_c), tracker, observer, guidance, n_pings (pings sent; the next is due at
+(n_pings + 1) Ts), pending (USBL events in flight), last_event (the last delivered USBL
+event), tau_applied (6,) the wrench of the last step, nu_d_prev (6,) and nu_d_dot (6,) its
+low-passed rate, saturated_steps (steps whose thrust was cut), fault (a message once a
+numerical fault stopped the loop).
 """
 
 from __future__ import annotations
@@ -62,11 +64,13 @@ class SimState:
     tracker: TrackerState
     observer: ObserverState
     guidance: GuidanceState
-    next_ping_t: float
+    n_pings: int
     pending: tuple[UsblEvent, ...]
     last_event: UsblEvent | None
     tau_applied: np.ndarray
     nu_d_prev: np.ndarray
+    nu_d_dot: np.ndarray
+    saturated_steps: int = 0
     fault: str | None = None
 
 
@@ -97,6 +101,7 @@ class Outputs:
     current: np.ndarray  # true V_c
     current_hat: np.ndarray
     new_fix: np.ndarray | None  # a USBL fix delivered in this step, if any
+    saturated_steps: int  # steps before t whose thrust command was cut
 
     @property
     def position_mode(self) -> PositionMode:
@@ -193,21 +198,9 @@ def init_state(params: SimParams, rng: np.random.Generator) -> SimState:
     tracker = initial_tracker(params.filter, z0, 0.0)
     guidance = initial_guidance(params.guidance, eta0[:3], eta0[5], tracker.x[:3])
     observer = ObserverState(nu0[:3].copy(), np.zeros(3))  # the current is unknown
-    return SimState(
-        0,
-        0.0,
-        x,
-        diver,
-        current,
-        tracker,
-        observer,
-        guidance,
-        params.sensors.period_s,
-        (),
-        None,
-        np.zeros(6),
-        np.zeros(6),
-    )
+    zero = np.zeros(6)
+    return SimState(0, 0.0, x, diver, current, tracker, observer, guidance, 0, (), None, zero,
+                    zero, zero)  # fmt: skip
 
 
 def apply_command(state: SimState, command: cmd.Command, params: SimParams) -> SimState:
@@ -236,8 +229,9 @@ def apply_command(state: SimState, command: cmd.Command, params: SimParams) -> S
 def step(
     state: SimState, command: cmd.Command | None, params: SimParams, rng: np.random.Generator
 ) -> tuple[SimState, Outputs]:
-    """Advance the closed loop by one dt. After a numerical fault the state no longer moves."""
-    if command is not None:
+    """Advance the closed loop by one dt. After a numerical fault the state no longer moves
+    (the outputs keep describing the last good state)."""
+    if command is not None and state.fault is None:
         state = apply_command(state, command, params)
     s, t, dt = state, state.t, params.dt
     x = s.x
@@ -247,10 +241,10 @@ def step(
 
     # sense
     dvl = dvl_velocity(params.sensors, v_ground_b, rng)
-    pending, next_ping = s.pending, s.next_ping_t
-    if t >= next_ping - 1e-9:
-        pending += (ping(params.sensors, next_ping, x[:3], R_nb, s.diver.p_n, rng),)
-        next_ping += params.sensors.period_s
+    pending, n_pings = s.pending, s.n_pings
+    if t >= (n_pings + 1) * params.sensors.period_s - 1e-9:  # the schedule never drifts
+        pending += (ping(params.sensors, t, x[:3], R_nb, s.diver.p_n, rng),)
+        n_pings += 1
     delivered = [e for e in pending if e.t_arrival <= t + 1e-9] if pending else ()
     if delivered:
         pending = tuple(e for e in pending if e.t_arrival > t + 1e-9)
@@ -281,8 +275,7 @@ def step(
     R_e, v_theta = attitude_error(params.gains, R_nb, R_d)
     nu_d = np.concatenate((v_d, attitude_loop(params.gains, R_e)))
     nu_r_hat = np.concatenate((dvl - R_nb.T @ observer.current_hat_n, omega))
-    use_dot = params.gains.use_accel_feedforward and s.k > 0
-    nu_d_dot = (nu_d - s.nu_d_prev) / dt if use_dot else _ZERO6
+    nu_d_dot = _filtered_rate(params, s, nu_d)
     tau_cmd = inner_loop(params.nominal, params.gains, nu_d, nu_r_hat, R_nb, nu_d_dot)
     thrust, tau, ratio = allocate(params.vehicle, tau_cmd)
 
@@ -298,11 +291,13 @@ def step(
         tracker,
         observer,
         guidance,
-        next_ping,
+        n_pings,
         pending,
         delivered[-1] if delivered else s.last_event,
         tau,
         nu_d,
+        nu_d_dot,
+        s.saturated_steps + (ratio > 1.0),
         _fault(x_next),
     )
     if next_state.fault is not None:
@@ -310,9 +305,20 @@ def step(
     outputs = Outputs(
         t, x, R_nb, v_ground_b, s.diver, tracker, params, p_t_hat, v_t_hat, ref, s.guidance,
         e_p, R_e, v_theta, nu_d, tau, thrust, ratio, s.current_n, observer.current_hat_n,
-        new_fix,
+        new_fix, s.saturated_steps,
     )  # fmt: skip
     return next_state, outputs
+
+
+def _filtered_rate(params: SimParams, s: SimState, nu_d: np.ndarray) -> np.ndarray:
+    """nu_d_dot for the M nu_d_dot term of (29), low-passed with accel_filter_s: nu_d jumps
+    at each fix (the diver estimate does), and a raw finite difference would kick tau."""
+    if not params.gains.use_accel_feedforward:
+        return _ZERO6
+    if s.k == 0:
+        return np.zeros(6)
+    raw = (nu_d - s.nu_d_prev) / params.dt
+    return s.nu_d_dot + (params.dt / params.gains.accel_filter_s) * (raw - s.nu_d_dot)
 
 
 def _fault(x: np.ndarray) -> str | None:

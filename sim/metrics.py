@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -55,5 +56,19 @@ def metrics(log: Log, params: SimParams) -> dict[str, float]:
         "current_estimate_error_final_mps": float(np.linalg.norm(current_err[-1])),
         "diver_position_rmse_m": rms(diver_err),
         "diver_velocity_rmse_mps": rms(diver_v_err),
-        "thruster_saturation_fraction": float(np.mean(log.column("saturation") > 1.0)),
+        "thruster_saturation_fraction": _saturated_fraction(log, params),
     }
+
+
+def _saturated_fraction(log: Log, params: SimParams) -> float:
+    """Steps (all of them, not only the logged ones) whose thrust command was cut."""
+    steps = round(log.column("t")[-1] / params.dt) if log.n else 0
+    return float(log.column("saturated_steps")[-1] / steps) if steps else 0.0
+
+
+def metrics_json(figures: dict[str, float]) -> str:
+    """Strict JSON (a figure that could not be computed, such as a convergence time that never
+    came, is null rather than NaN)."""
+    clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+             for k, v in figures.items()}  # fmt: skip
+    return json.dumps(clean, indent=2, allow_nan=False) + "\n"

@@ -43,17 +43,24 @@ def step_observer(
     u, v, w = s.v_r_hat.tolist()
     p, q, r = omega_b.tolist()
     dl, dq = nominal.d_lin, nominal.d_quad
-    net = nominal.weight - nominal.buoyancy
-    g1, g2, g3 = (net * R_nb[2]).tolist()  # -g(eta)[:3]
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R_nb.tolist()
+    net = nominal.weight - nominal.buoyancy  # -g(eta)[:3] = (W - B) R^T e_z
     t1, t2, t3 = tau[:3].tolist()
-    f_model = np.array(  # linear rows of (10): (tau - w x (M_v v) - D(v) v - g) / M_v
-        [
-            (t1 - (q * m3 * w - r * m2 * v) - (dl[0] + dq[0] * abs(u)) * u + g1) / m1,
-            (t2 - (r * m1 * u - p * m3 * w) - (dl[1] + dq[1] * abs(v)) * v + g2) / m2,
-            (t3 - (p * m2 * v - q * m1 * u) - (dl[2] + dq[2] * abs(w)) * w + g3) / m3,
-        ]
+    f1 = (t1 - (q * m3 * w - r * m2 * v) - (dl[0] + dq[0] * abs(u)) * u + net * r20) / m1
+    f2 = (t2 - (r * m1 * u - p * m3 * w) - (dl[1] + dq[1] * abs(v)) * v + net * r21) / m2
+    f3 = (t3 - (p * m2 * v - q * m1 * u) - (dl[2] + dq[2] * abs(w)) * w + net * r22) / m3
+    c1, c2, c3 = s.current_hat_n.tolist()
+    g1, g2, g3 = v_ground_b.tolist()
+    y1 = g1 - u - (r00 * c1 + r10 * c2 + r20 * c3)  # innovation y~ = v_g - v_r_hat - R^T V_c_hat
+    y2 = g2 - v - (r01 * c1 + r11 * c2 + r21 * c3)
+    y3 = g3 - w - (r02 * c1 + r12 * c2 + r22 * c3)
+    l1, l2 = gains.observer_l1 * dt, gains.observer_l2 * dt
+    v_r_hat = np.array((u + dt * f1 + l1 * y1, v + dt * f2 + l1 * y2, w + dt * f3 + l1 * y3))
+    current_hat_n = np.array(
+        (
+            c1 + l2 * (r00 * y1 + r01 * y2 + r02 * y3),  # V_c_hat += l2 R y~ dt
+            c2 + l2 * (r10 * y1 + r11 * y2 + r12 * y3),
+            c3 + l2 * (r20 * y1 + r21 * y2 + r22 * y3),
+        )
     )
-    innovation = v_ground_b - s.v_r_hat - R_nb.T @ s.current_hat_n
-    v_r_hat = s.v_r_hat + dt * (f_model + gains.observer_l1 * innovation)
-    current_hat_n = s.current_hat_n + dt * gains.observer_l2 * (R_nb @ innovation)
     return ObserverState(v_r_hat, current_hat_n)

@@ -70,6 +70,8 @@ class PlantCoefficients:
 class VehicleParams:
     """Fossen 6-DOF model coefficients (positive entries of M_A and D) and thruster layout.
 
+    {B} has its origin at the centre of gravity (r_g = 0), so M_RB is diagonal.
+
     Defaults: BlueROV2 Heavy, von Benzon et al., J. Mar. Sci. Eng. 10(12):1898, 2022,
     Table A1; thruster geometry and T200 limits from the ISR/DSOR bluerov_heavy config
     (shared/design/MODEL.md).
@@ -79,7 +81,6 @@ class VehicleParams:
     volume: Annotated[float, _in(1e-4, 1.0, "m^3 displaced")] = 0.0134
     rho: Annotated[float, _in(990.0, 1050.0, "kg/m^3 water density")] = 1025.0
     gravity: Annotated[float, _in(9.7, 9.9, "m/s^2 (9.82 in the source paper)")] = 9.82
-    r_g: tuple[Offset, Offset, Offset] = (0.0, 0.0, 0.0)  # centre of gravity in {B}
     r_b: tuple[Offset, Offset, Offset] = (0.0, 0.0, -0.01)  # centre of buoyancy in {B}
     inertia: Coef3 = (0.26, 0.23, 0.37)  # kg m^2, Ix, Iy, Iz
     added_mass: Coef6 = (6.36, 7.12, 18.68, 0.189, 0.135, 0.222)  # kg, kg m^2
@@ -102,8 +103,8 @@ class VehicleParams:
 
     @cached_property
     def restoring_arm(self) -> np.ndarray:
-        """W r_g - B r_b, N m: the restoring moment is this arm x (R^T e_z)."""
-        return _frozen(self.weight * np.asarray(self.r_g) - self.buoyancy * np.asarray(self.r_b))
+        """W r_g - B r_b with r_g = 0, N m: the restoring moment is this arm x (R^T e_z)."""
+        return _frozen(-self.buoyancy * np.asarray(self.r_b))
 
     @cached_property
     def m_diag(self) -> np.ndarray:
@@ -196,6 +197,7 @@ class VehicleParams:
 
 
 Qqt = Annotated[float, _in(0.1, 10.0, "diag entry of Q Q^T")]
+Limit = Annotated[float, _in(0.05, 3.0, "m/s, speed limit of v_d")]
 
 
 @_params
@@ -204,8 +206,8 @@ class Gains:
 
     lambda_p: Annotated[float, _in(0.05, 2.0, "m/s, bound of the feedback velocity (16)")] = 0.5
     k_p: Annotated[float, _in(0.01, 5.0, "1/s, position gain (16)")] = 0.25
-    k_gamma: Annotated[float, _in(0.0, 10.0, "path-parameter gain (17)")] = 0.05
-    rho_gamma: Annotated[float, _in(0.0, 5.0, "bound of the gamma correction (17)")] = 2.0
+    k_gamma: Annotated[float, _in(0.001, 10.0, "path-parameter gain (17)")] = 0.05
+    rho_gamma: Annotated[float, _in(0.001, 5.0, "bound of the gamma correction (17)")] = 2.0
     k_gamma_tilde: Annotated[float, _in(0.01, 10.0, "1/rad, (17)")] = 2.0
     qqt: tuple[Qqt, Qqt, Qqt] = (1.0, 1.5, 2.0)  # distinct values: Assumption 1
     k_omega: Annotated[float, _in(0.01, 5.0, "1/s, K_omega = k_omega I (25)")] = 1.0
@@ -213,6 +215,12 @@ class Gains:
     use_accel_feedforward: bool = False  # the M nu_d_dot term of (29); (33) omits it
     observer_l1: Annotated[float, _in(0.01, 20.0, "1/s, observer velocity gain")] = 2.0
     observer_l2: Annotated[float, _in(0.0, 5.0, "1/s, observer current gain")] = 0.1
+    speed_limits: tuple[Limit, Limit, Limit] = (0.7, 0.5, 0.7)  # m/s surge, sway, heave (DSOR)
+    accel_filter_s: Annotated[float, _in(0.01, 10.0, "s, low-pass of nu_d_dot for (29)")] = 0.5
+
+    def __post_init__(self):
+        if len(set(self.qqt)) < 3:
+            raise ValueError(f"qqt = {self.qqt}: the values must be distinct (Assumption 1)")
 
     @cached_property
     def qqt_matrix(self) -> np.ndarray:
@@ -243,6 +251,7 @@ class GuidanceParams:
     position_mode: PositionMode = PositionMode.FOLLOW  # at start
     heading_mode: HeadingMode = HeadingMode.AUTO  # at start
     near_distance: Annotated[float, _in(0.1, 20.0, "m, AUTO faces the site below")] = 2.0
+    site_rate_radius: Annotated[float, _in(0.0, 50.0, "m, regularises gamma_dot_d")] = 4.0
     blend_time: Annotated[float, _in(0.1, 60.0, "s, bumpless mode transition")] = 4.0
     heading_rate_max: Annotated[float, _in(0.01, 2.0, "rad/s, heading slew")] = 0.3
     alarm_close_margin: Annotated[float, _in(0.0, 10.0, "m, too close below r_safe - it")] = 1.0
@@ -306,6 +315,10 @@ class DiverParams:
     depth_min: Annotated[float, _in(0.0, 1e4, "m")] = 2.0
     depth_max: Annotated[float, _in(0.0, 1e4, "m")] = 40.0
     legs: tuple[Leg, ...] = ()  # scripted: (duration, v_n) in order, the last one holds
+
+    def __post_init__(self):
+        if self.depth_min > self.depth_max:
+            raise ValueError(f"depth_min ({self.depth_min}) exceeds depth_max ({self.depth_max})")
 
 
 @_params

@@ -20,8 +20,6 @@ import numpy as np
 from sim.frames import skew
 from sim.params import PlantCoefficients, VehicleParams
 
-STATE_SIZE = 13
-
 
 def coriolis_vector(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
     """C(nu_r) nu_r for a diagonal M (r_g = 0), C = C_RB + C_A in skew form.
@@ -44,18 +42,15 @@ def coriolis_vector(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
 
 
 def coriolis_matrix(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
-    """C(nu_r) = C_RB + C_A as a matrix (Fossen 2011 eq. 6.43 and 6.55), general r_g.
+    """C(nu_r) = C_RB + C_A as a matrix (Fossen 2011 eq. 6.43 and 6.55, r_g = 0).
 
     An independent route to `coriolis_vector`, used by the tests.
     """
-    m = vp.mass
-    r_g = np.asarray(vp.r_g)
     v, w = nu_r[:3], nu_r[3:]
-    inertia = np.diag(vp.inertia) - m * skew(r_g) @ skew(r_g)
     c_rb = np.zeros((6, 6))
-    c_rb[:3, 3:] = -m * skew(v) - m * skew(w) @ skew(r_g)
-    c_rb[3:, :3] = -m * skew(v) + m * skew(r_g) @ skew(w)
-    c_rb[3:, 3:] = -skew(inertia @ w)
+    c_rb[:3, 3:] = -vp.mass * skew(v)
+    c_rb[3:, :3] = -vp.mass * skew(v)
+    c_rb[3:, 3:] = -skew(np.asarray(vp.inertia) * w)
     a = np.asarray(vp.added_mass)
     a1, a2 = a[:3] * v, a[3:] * w
     c_a = np.zeros((6, 6))
@@ -77,7 +72,7 @@ def damping_vector(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
 
 def restoring(vp: VehicleParams, R_nb: np.ndarray) -> np.ndarray:
     """g(eta) = -[(W - B) R^T e_z; (W r_g - B r_b) x R^T e_z] (Fossen eq. 4.6): weight at
-    r_g and buoyancy at r_b, with R^T e_z the {N} down axis seen in {B}."""
+    r_g = 0 and buoyancy at r_b, with R^T e_z the {N} down axis seen in {B}."""
     dx, dy, dz = R_nb[2].tolist()
     ax, ay, az = vp.restoring_arm.tolist()
     net = vp.weight - vp.buoyancy
@@ -172,18 +167,35 @@ def rk4_step(
 
 
 def allocate(vp: VehicleParams, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Thrust allocation: f = B^+ tau, scaled down uniformly when any thruster would pass
-    its limit (the wrench keeps its direction).
+    """Thrust allocation f = B^+ tau within the thruster limits.
 
-    Returns (thruster forces f (8,), applied wrench B f (6,), saturation ratio >= 0 where
-    a value above 1 means the command was scaled by 1/ratio).
+    When a thruster would pass its limit, the moments are kept and only the forces are
+    scaled down (attitude first: the restoring moment alone cannot hold the vehicle level
+    against Munk moments); if the moments alone are infeasible they are scaled too.
+
+    Returns (thruster forces f (8,), applied wrench B f (6,), saturation ratio >= 0 of the
+    commanded thrusts to their limits; above 1 the command was cut).
     """
     f = vp.allocation_pinv @ tau
-    forces = f.tolist()
-    ratio = max(max(forces) / vp.thruster_max_n, min(forces) / vp.thruster_min_n, 0.0)
-    if ratio > 1.0:
-        f = f / ratio
+    ratio = _limit_ratio(vp, f)
+    if ratio <= 1.0:
+        return f, vp.allocation @ f, ratio
+    f_moment = vp.allocation_pinv[:, 3:] @ tau[3:]
+    moment_ratio = _limit_ratio(vp, f_moment)
+    if moment_ratio >= 1.0:
+        f = f_moment / moment_ratio
+    else:
+        f_force = f - f_moment
+        room = np.where(f_force > 0, vp.thruster_max_n - f_moment, vp.thruster_min_n - f_moment)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            scales = np.where(f_force != 0.0, room / f_force, np.inf)
+        f = f_moment + min(1.0, float(scales.min())) * f_force
     return f, vp.allocation @ f, ratio
+
+
+def _limit_ratio(vp: VehicleParams, f: np.ndarray) -> float:
+    forces = f.tolist()
+    return max(max(forces) / vp.thruster_max_n, min(forces) / vp.thruster_min_n, 0.0)
 
 
 def kinetic_energy(vp: VehicleParams, nu_r: np.ndarray) -> float:

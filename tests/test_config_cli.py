@@ -87,6 +87,9 @@ def test_cli_run_writes_csv_metrics_and_report(tmp_path):
     ):
         assert np.isfinite(metrics[key]), key
     assert (tmp_path / "report.png").stat().st_size > 50_000
+    assert main(["run", "--duration", "5", "--out", str(tmp_path), "--no-report"]) == 0
+    short = json.loads((tmp_path / "metrics.json").read_text())  # strict JSON, no NaN
+    assert short["convergence_time_s"] is None and short["duration_s"] == pytest.approx(4.9)
     assert not list(tmp_path.glob("*.part*"))
 
 
@@ -111,5 +114,9 @@ def test_cli_rejects_bad_input_without_a_traceback(tmp_path):
     broken.write_text("{not json")
     out = run_cli("validate", str(broken))
     assert out.returncode == 2 and "not valid JSON" in out.stderr
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b"\xff\xfe\x00bad")
+    out = run_cli("validate", str(binary))
+    assert out.returncode == 2 and "not UTF-8" in out.stderr and "Traceback" not in out.stderr
     out = run_cli("scenarios")
     assert out.returncode == 0 and all(name in out.stdout for name in PRESETS)

@@ -6,9 +6,10 @@ from sim.config import preset, with_changes
 from sim.control import inner_loop
 from sim.frames import quat_to_rot, rot_to_quat, rot_zyx
 from sim.log import INDEX
+from sim.observer import ObserverState, step_observer
 from sim.params import Gains, VehicleParams
 from sim.runner import run
-from sim.vehicle import rk4_step
+from sim.vehicle import coriolis_vector, damping_vector, restoring, rk4_step
 
 VP = VehicleParams()
 GAINS = Gains()
@@ -36,6 +37,22 @@ def test_velocity_error_decays_at_least_at_the_rate_of_eq32():
         assert np.all(np.abs(e) <= np.abs(e0) * np.exp(-axis_rate * t) * 1.01 + floor)
         assert 0.5 * e @ (m * e) <= v0 * np.exp(-v_rate * t) * 1.01 + floor**2
     assert np.max(np.abs(e)) < 1e-4
+
+
+def test_observer_model_rows_match_the_vehicle_model():
+    """With zero gains the observer predicts dv_r/dt = M^-1 (tau - C nu - D nu - g)[:3]."""
+    rng = np.random.default_rng(9)
+    silent = Gains(observer_l1=0.01, observer_l2=0.0)
+    for _ in range(20):
+        R = rot_zyx(*rng.uniform(-0.5, 0.5, 3))
+        v_r, omega, tau = rng.normal(size=3) * 0.4, rng.normal(size=3) * 0.3, rng.normal(size=6)
+        s = ObserverState(v_r, np.zeros(3))
+        dt = 1e-3
+        # a DVL reading equal to the estimate makes the innovation zero
+        nxt = step_observer(VP, silent, s, v_r.copy(), omega, R, tau, dt)
+        nu = np.concatenate((v_r, omega))
+        forces = tau - coriolis_vector(VP, nu) - damping_vector(VP, nu) - restoring(VP, R)
+        assert np.allclose((nxt.v_r_hat - v_r) / dt, forces[:3] / VP.m_diag[:3], atol=1e-10)
 
 
 def current_error(log):

@@ -13,6 +13,7 @@ from sim.config import preset, with_changes
 from sim.loop import init_state, step
 from sim.params import HeadingMode, PositionMode
 from sim.runner import run
+from sim.sensors import UsblEvent
 
 PAPER = preset("paper").params
 
@@ -133,6 +134,30 @@ def test_a_numerical_fault_stops_the_loop_without_raising():
     assert loop.state.t == frozen_t
 
 
+def test_a_fix_older_than_the_estimate_is_dropped():
+    loop = Loop()
+    loop.run_for(10.5)
+    stale = UsblEvent(t_meas=9.5, t_arrival=loop.state.t, z_n=np.array([50.0, 50.0, 20.0]))
+    before = loop.state.tracker
+    loop.state = replace(loop.state, pending=(stale,))
+    loop.run_for(0.01)
+    assert loop.state.tracker is before and loop.state.pending == ()
+
+
+def test_diver_parked_at_the_site_keeps_commands_within_limits():
+    """The closest point to the site is undefined over it: gamma_dot_d is regularised and
+    v_d limited, so the vehicle neither races round the circle nor saturates."""
+    legs = ((100.0, (0.25, 0.05, 0.0)), (1.0, (0.0, 0.0, 0.0)))
+    params = with_changes(PAPER, {"diver.motion": "scripted", "diver.legs": legs})
+    loop = Loop(params)
+    loop.run_for(220.0)
+    v_d = np.array([o.nu_d[:3] for o in loop.outputs])
+    assert np.all(np.abs(v_d) <= np.array(params.gains.speed_limits) + 1e-9)
+    assert loop.state.saturated_steps / loop.state.k < 0.02
+    ranges = np.array([o.range for o in loop.outputs[12000:]])
+    assert np.all(np.abs(ranges - 4.0) < 1.2)
+
+
 def test_realistic_usbl_delays_drops_and_blinds():
     params = with_changes(PAPER, {"sensors.usbl_model": "realistic", "sensors.dropout_prob": 0.3})
     loop = Loop(params)
@@ -157,14 +182,16 @@ def test_realistic_usbl_delays_drops_and_blinds():
 
 def test_paper_scenario_reproduces_section_vi():
     """Paper, Section VI: range held at about 4 m (max error about 0.5 m), heading to the
-    site. Our figures over 5 seeds: RMS 0.23 m, max 0.64 - 0.75 m: the paper's filter
+    site. Our figures over 5 seeds: RMS 0.22 - 0.27 m, max 0.59 - 0.74 m: the paper's filter
     (R = 0.1 m^2 against a true 0.16 m^2, sigma_q = 0.1) leaves a 0.3 m RMS radial error in
     the diver estimate, which no controller can remove (see README, "Paper figures")."""
     for seed in range(5):
         params = with_changes(PAPER, {"seed": seed})
         log = run(params)
         t, rng = log.column("t"), log.column("range")
-        converged = t[np.argmax(np.abs(rng - 4.0) <= 0.25)]
+        inside = np.abs(rng - 4.0) <= 0.25
+        assert inside.any()
+        converged = t[np.argmax(inside)]
         assert converged < 45.0
         after = np.abs(rng[t >= converged] - 4.0)
         assert np.mean(after <= 0.5) > 0.9  # within 4 +- 0.5 m 90 % of the time

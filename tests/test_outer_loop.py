@@ -9,8 +9,8 @@ from sim.frames import rotvec_to_rot, wrap_angle
 from sim.guidance import GuidanceState, circle_point, path_reference, site_gamma
 from sim.params import Gains, GuidanceParams, HeadingMode, PositionMode
 
-GAINS = Gains()
-GP = GuidanceParams()
+GAINS = Gains(speed_limits=(3.0, 3.0, 3.0))  # Proposition 1 has no speed limit
+GP = GuidanceParams(site_rate_radius=0.0)  # the exact gamma_dot_d of Proposition 1
 SITE = np.array(GP.site_n)
 
 
@@ -30,13 +30,18 @@ def test_saturation_integral_is_the_antiderivative():
         assert all(saturate_integral(k, x) >= 0 for x in s)
 
 
-def test_gamma_d_rate_matches_a_finite_difference():
+def test_gamma_d_rate_matches_a_finite_difference_and_stays_bounded_over_the_site():
     p_t, v_t = np.array([5.0, 5.0, 20.0]), np.array([0.1, 0.3, 0.0])
     h = 1e-4
-    g_plus, _ = site_gamma(SITE, p_t + h * v_t, v_t, 0.0)
-    g_minus, _ = site_gamma(SITE, p_t - h * v_t, v_t, 0.0)
-    _, rate = site_gamma(SITE, p_t, v_t, 0.0)
+    g_plus, _ = site_gamma(SITE, p_t + h * v_t, v_t, 0.0, 0.0)
+    g_minus, _ = site_gamma(SITE, p_t - h * v_t, v_t, 0.0, 0.0)
+    _, rate = site_gamma(SITE, p_t, v_t, 0.0, 0.0)
     assert math.isclose((g_plus - g_minus) / (2 * h), rate, rel_tol=1e-6)
+    _, regularised = site_gamma(SITE, p_t, v_t, 0.0, 4.0)
+    assert math.isclose(regularised, rate, rel_tol=0.05)  # far from the site: nearly exact
+    for offset in np.linspace(-3, 3, 61):  # a diver swimming right over the site
+        _, rate = site_gamma(SITE, SITE + np.array([offset, 0.01, 0.0]), v_t, 0.0, 4.0)
+        assert abs(rate) <= np.linalg.norm(v_t) / (2 * 4.0) + 1e-12
 
 
 def closed_loop(p0, gamma0, R0, omega, current, p_t0, v_t, dt=0.1, t_end=300.0):
@@ -63,7 +68,7 @@ def closed_loop(p0, gamma0, R0, omega, current, p_t0, v_t, dt=0.1, t_end=300.0):
         gamma += dt / 6 * (k1g + 2 * k2g + 2 * k3g + k4g)
         R, t = R @ R_step, t + dt
     p_t = p_t0 + v_t * t
-    gamma_d, _ = site_gamma(SITE, p_t, v_t, gamma)
+    gamma_d, _ = site_gamma(SITE, p_t, v_t, gamma, 0.0)
     p_d = p_t + circle_point(GP.r_safe, gamma)[0]
     return np.array(values), np.linalg.norm(p - p_d), wrap_angle(gamma - gamma_d)
 

@@ -8,6 +8,7 @@ from sim.params import FilterParams
 from sim.tracking import (
     H,
     covariance_diag_at,
+    estimate_at,
     initial_tracker,
     measurement_noise,
     process_fix,
@@ -113,3 +114,13 @@ def test_covariance_diagonal_between_fixes_matches_the_full_propagation():
     dt = 0.37
     full = transition(dt) @ s.P @ transition(dt).T + process_noise(fp, dt)
     assert np.allclose(covariance_diag_at(fp, s, 1.0 + dt), np.diagonal(full), atol=1e-12)
+
+
+def test_the_estimate_between_fixes_is_the_constant_velocity_prediction():
+    fp = FilterParams()
+    s = initial_tracker(fp, np.zeros(3), 0.0)
+    for k in range(1, 6):
+        s = process_fix(fp, s, float(k), np.array([0.2 * k, -0.1 * k, 0.0]))
+    p, v = estimate_at(s, 5.4)
+    assert np.allclose(p, s.x[:3] + 0.4 * s.x[3:]) and np.allclose(v, s.x[3:])
+    assert v[0] > 0.1 and v[1] < -0.05  # it did learn the velocity

@@ -5,7 +5,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import linprog
 
-from sim.frames import quat_to_rot, rot_to_quat, rot_zyx
+from sim.frames import quat_rate, quat_to_rot, rot_to_quat, rot_zyx
 from sim.params import VehicleParams
 from sim.vehicle import (
     allocate,
@@ -53,6 +53,15 @@ def test_scalar_plant_derivative_matches_matrix_route():
         forces = tau - coriolis_matrix(VP, nu) @ nu - damping_vector(VP, nu) - restoring(VP, R)
         assert np.allclose(dx[7:], np.linalg.solve(M, forces), atol=1e-10)
         assert np.allclose(dx[:3], R @ nu[:3] + current, atol=1e-12)  # (9a)
+        assert np.allclose(dx[3:7], quat_rate(x[3:7], nu[3:]), atol=1e-12)  # (9b)
+
+
+def test_a_buoyant_vehicle_at_rest_rises():
+    """B - W = 2.3 N up: at rest and level, dw/dt = -(B - W) / (m + Z_wdot) (z is down)."""
+    x = np.concatenate((np.zeros(3), [1.0, 0, 0, 0], np.zeros(6)))
+    dx = derivative(VP.plant, x.tolist(), [0.0] * 6, [0.0] * 3)
+    assert np.isclose(dx[9], -(VP.buoyancy - VP.weight) / VP.m_diag[2], rtol=1e-12)
+    assert dx[9] < 0 and np.allclose(dx[7:9] + dx[10:], 0.0)
 
 
 def test_restoring_rights_a_rolled_vehicle():
@@ -122,11 +131,17 @@ def test_allocation_is_full_rank_with_the_documented_axis_limits():
     assert np.allclose(limits, [70.4, 68.7, 99.6, 21.9, 11.95, 17.0], atol=0.5)
 
 
-def test_allocation_exact_below_limits_and_direction_kept_above():
+def test_allocation_exact_below_limits_and_moments_first_above():
     tau = np.array([10.0, -5.0, 8.0, 0.5, 0.2, -0.4])
     f, applied, ratio = allocate(VP, tau)
     assert np.allclose(applied, tau, atol=1e-10) and ratio < 1.0
-    f, applied, ratio = allocate(VP, 10 * tau)
-    assert ratio > 1.0
-    assert f.max() <= VP.thruster_max_n + 1e-9 and f.min() >= VP.thruster_min_n - 1e-9
-    assert np.allclose(applied, 10 * tau / ratio, atol=1e-9)  # same direction, scaled
+    for big in (10 * tau, np.array([200.0, 0, 0, 2.0, -1.0, 3.0])):
+        f, applied, ratio = allocate(VP, big)
+        assert ratio > 1.0
+        assert f.max() <= VP.thruster_max_n + 1e-9 and f.min() >= VP.thruster_min_n - 1e-9
+        assert np.allclose(applied[3:], big[3:], atol=1e-9)  # the moments are kept
+        scale = applied[:3] @ big[:3] / (big[:3] @ big[:3])
+        assert 0.0 < scale < 1.0 and np.allclose(applied[:3], scale * big[:3], atol=1e-9)
+        assert np.isclose(f.max(), VP.thruster_max_n) or np.isclose(f.min(), VP.thruster_min_n)
+    f, applied, ratio = allocate(VP, np.array([0, 0, 0, 100.0, 0, 0]))  # moments infeasible
+    assert ratio > 1.0 and applied[3] > 20.0 and np.allclose(applied[[0, 1, 2, 4, 5]], 0, atol=1e-9)
