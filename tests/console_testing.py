@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import importlib
+import sys
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import viser
 
 from console.server import ConsoleOptions, ConsoleServer
 from console.session import Session
-from console.view import SessionView
+from console.view import Audience, SessionView
 from sim.config import preset
 
 TIMEOUT_S = 30.0  # generous: CI is a loaded 2-core machine
@@ -42,7 +46,8 @@ def offline_view(scenario: str = "paper") -> Iterator[SessionView]:
     """A session view on a bare viser server, ticked by the test itself (no scheduler)."""
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
-        view = SessionView(Session(preset(scenario)), server.scene, server.gui, list, now=0.0)
+        audience = Audience(list, server.atomic)
+        view = SessionView(Session(preset(scenario)), server.scene, server.gui, audience, now=0.0)
         yield view
     finally:
         server.stop()
@@ -58,3 +63,54 @@ class VirtualClock:
         for _ in range(round(seconds / wall_dt)):
             self.now += wall_dt
             view.tick(self.now, wall_dt)
+
+
+def ws_client_module():
+    """bench/viser_ws_client.py, the raw websocket viser client."""
+    bench = Path(__file__).resolve().parent.parent / "bench"
+    if str(bench) not in sys.path:
+        sys.path.insert(0, str(bench))
+    return importlib.import_module("viser_ws_client")
+
+
+def ws_url(server: ConsoleServer) -> str:
+    return f"ws://127.0.0.1:{server.port}"
+
+
+async def wait_for_label(client, label: str, timeout_s: float = TIMEOUT_S) -> str:
+    """The uuid of the GUI element with this label, once the client has received it."""
+    ok = await client.wait_for(lambda c: _has_label(c, label), timeout=timeout_s)
+    assert ok, f"no GUI element {label!r} arrived"
+    return client.gui_uuid(label)
+
+
+def _has_label(client, label: str) -> bool:
+    return any(element.label == label for element in client.gui.values())
+
+
+async def poll(predicate: Callable[[], bool], timeout_s: float = TIMEOUT_S) -> bool:
+    """Async `wait_until`: poll without blocking the event loop."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            return predicate()
+        await asyncio.sleep(0.02)
+    return True
+
+
+def blow_up(session: Session) -> bool:
+    """Make the vehicle state explode so that the next step faults; True once it has.
+    (Racing the loop thread, one write may be overwritten: poll it until it sticks.)"""
+    if session.fault is None:
+        x = session.state.x.copy()
+        x[7:13] = 1e6
+        session.state = replace(session.state, x=x)
+    return session.fault is not None
+
+
+async def connect(server: ConsoleServer):
+    """A raw websocket client of the console that closes within 1 s even when it left
+    frames unread (the server may be blocked sending to it)."""
+    client = await ws_client_module().connect(ws_url(server))
+    client.ws.close_timeout = 1.0
+    return client

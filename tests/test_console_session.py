@@ -35,8 +35,13 @@ def session() -> Session:
     return Session(preset("paper"))
 
 
+def run(session: Session, seconds: float) -> int:
+    """Advance in 10 ms ticks, as the scheduler does; return the steps run."""
+    return sum(session.advance(0.01) for _ in range(round(seconds / 0.01)))
+
+
 def test_commands_wait_for_the_next_step_boundary(session: Session) -> None:
-    session.advance(0.5)
+    run(session, 0.5)
     k = session.state.k
     session.submit(cmd.DiverGesture(cmd.Gesture.STAY))
     session.submit(cmd.DiverGesture(cmd.Gesture.LOOK_AT_ME))
@@ -100,21 +105,21 @@ def test_speed_is_clamped(session: Session) -> None:
 
 
 def test_pause_step_resume(session: Session) -> None:
-    session.advance(0.2)
+    run(session, 0.2)
     session.submit(Pause())
-    assert session.advance(1.0) == 0
+    assert run(session, 1.0) == 0
     k = session.state.k
     session.submit(StepOnce())
     session.advance(0.0)
     assert session.state.k == k + 1
-    assert session.advance(0.5) == 0
+    assert run(session, 0.5) == 0
     session.submit(Resume())
     assert session.advance(0.04) == 4
 
 
 def test_reset_restarts_with_current_params_or_a_scenario(session: Session) -> None:
     session.submit(ChangeParams({"gains.k_p": 0.9}))
-    session.advance(1.0)
+    run(session, 1.0)
     generation = session.generation
     session.submit(Reset())
     session.advance(0.0)
@@ -144,18 +149,18 @@ def test_param_changes_reach_the_next_step(session: Session) -> None:
 
 
 def test_a_numerical_fault_stops_only_this_session_and_reset_recovers(session: Session) -> None:
-    session.advance(0.5)
+    run(session, 0.5)
     x = session.state.x.copy()
     x[7:13] = 1e6  # the vehicle "explodes": the next integration is not finite
     session.state = replace(session.state, x=x)
-    session.advance(0.1)
+    run(session, 0.1)
     assert session.fault is not None and "numerical fault" in session.fault
     assert Alarm.FAULT in session.alarms.active
     k = session.state.k
-    assert session.advance(1.0) == 0 and session.state.k == k  # stopped, not spinning
+    assert run(session, 1.0) == 0 and session.state.k == k  # stopped, not spinning
     assert any(e.kind == "error" for e in session.events)
     session.submit(Reset(preset("paper")))
-    session.advance(0.1)
+    run(session, 0.1)
     assert session.fault is None and session.state.k == 10
     assert Alarm.FAULT not in session.alarms.active
 
@@ -167,22 +172,22 @@ def test_an_exception_in_step_is_a_fault_not_a_crash(
         raise FloatingPointError("injected")
 
     monkeypatch.setattr(session_module, "step", broken_step)
-    assert session.advance(0.1) == 0
+    assert run(session, 0.1) == 0
     assert session.fault is not None and "injected" in session.fault
     monkeypatch.undo()
     session.submit(Reset())
-    assert session.advance(0.1) == 10
+    assert run(session, 0.1) == 10
 
 
 def test_snapshot_is_a_copy_with_the_run_csv_columns(session: Session) -> None:
-    session.advance(1.0)
+    run(session, 1.0)
     request = Snapshot()
     session.submit(request)
     session.advance(0.0)
     snapshot = request.reply.result(timeout=1.0)
     rows = snapshot.log.n
     assert rows == 10  # one row per log_every = 10 steps
-    session.advance(1.0)
+    run(session, 1.0)
     assert snapshot.log.n == rows and session.log.n == 2 * rows
     header = snapshot.log.csv_text().splitlines()[0]
     assert [h.split(" [")[0] for h in header.split(",")] == list(COLUMNS)
@@ -205,7 +210,7 @@ def test_real_time_pacing_holds_the_requested_speed() -> None:
             scheduler.stop()
         ratio = (sim1 - sim0) / (wall1 - wall0) / speed
         assert ratio == pytest.approx(1.0, abs=0.05), f"speed x{speed}: ratio {ratio:.3f}"
-        assert session.rtf / speed == pytest.approx(1.0, abs=0.05)
+        assert session.rtf / speed == pytest.approx(1.0, abs=0.1)  # the displayed 2 s figure
 
 
 class _Advancer:

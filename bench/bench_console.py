@@ -1,0 +1,214 @@
+"""Console load benchmark: server CPU per session, how many sessions hold real time, and
+the time from an operator's action to the scene showing it.
+
+    python bench/bench_console.py [--sessions 1,4,8,16,24,32] [--measure 8]
+
+The console server runs in this process, so its CPU is this process's CPU time. The raw
+websocket clients (bench/viser_ws_client.py, one per session, as browsers would be) run
+in a child process so that decoding their frames is not counted. For each number of
+concurrent sessions N, after a warm-up, over `--measure` seconds:
+
+- real-time factor of every session: its sim seconds per wall second (target speed 1);
+- scene rate seen by every client: pose updates of the AUV per second;
+- action latency: each client moves the r_safe slider once a second and times until the
+  redrawn path around the diver arrives (what a browser shows after the move);
+- server CPU: process CPU seconds per wall second (1.0 = one core), and per session
+  (above the idle server); server memory (resident, MB).
+
+N "holds" when every session keeps a real-time factor >= 0.98 and every client gets >= 20
+scene updates per second. Bounded: about 15 s per N, under 3 minutes for the default set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path[:0] = [str(ROOT), str(ROOT / "bench")]
+
+RTF_MIN = 0.98
+SCENE_HZ_MIN = 20.0
+WARMUP_S = 4.0
+PATH_NODE = "/diver_hat/path"
+R_SAFE_LABEL = "r_safe [m]"
+
+
+# -- the client side (child process) ---------------------------------------------------
+
+
+async def run_clients(url: str, n: int, warmup_s: float, measure_s: float) -> dict:
+    """Connect n raw clients, wait, measure; return per-client rates and latencies."""
+    from viser_ws_client import connect
+
+    clients = [await connect(url) for _ in range(n)]
+    await asyncio.gather(*(c.wait_for(lambda c: "/auv" in c.poses, 60.0) for c in clients))
+    uuids = [c.gui_uuid(R_SAFE_LABEL) for c in clients]
+    print("READY", flush=True)
+    start = time.monotonic() + warmup_s
+    results = await asyncio.gather(
+        *(
+            measure(c, uuid, i, start, measure_s)
+            for i, (c, uuid) in enumerate(zip(clients, uuids, strict=True))
+        )
+    )
+    for c in clients:
+        await c.close()
+    return {"scene_hz": [r[0] for r in results], "latency_s": [x for r in results for x in r[1]]}
+
+
+async def measure(client, r_safe_uuid: str, index: int, start: float, seconds: float):
+    """(AUV pose updates per second, action latencies) of one client over the window."""
+    await receive_until(client, start)
+    end = start + seconds
+    poses, latencies = 0, []
+    next_probe = start + (index % 10) / 10  # spread the clients' probes over each second
+    value, pending, sent = 5.0, None, 0.0
+    while (now := time.monotonic()) < end:
+        if pending is None and now >= next_probe:
+            value = 11.0 - value  # 5 m <-> 6 m
+            await client.send_gui_value(r_safe_uuid, value)
+            pending, sent, next_probe = value, now, next_probe + 1.0
+        wait = end - now if pending is not None else min(end, next_probe) - now
+        for message in await client.receive_one(max(wait, 0.0)):
+            if message["type"] == "SetPositionMessage" and message["name"] == "/auv":
+                poses += 1
+            elif pending is not None and shows_radius(message, pending):
+                latencies.append(time.monotonic() - sent)
+                pending = None
+    return poses / seconds, latencies
+
+
+def shows_radius(message: dict, r: float) -> bool:
+    if message["type"] != "SceneNodeUpdateMessage" or message["name"] != PATH_NODE:
+        return False
+    scale = message["updates"].get("scale")
+    return scale is not None and abs(scale[0] - r) < 1e-9
+
+
+async def receive_until(client, deadline: float) -> None:
+    while (left := deadline - time.monotonic()) > 0:
+        await client.receive_one(left)
+
+
+# -- the server side (this process) -----------------------------------------------------
+
+
+def run_load(server, n: int, measure_s: float) -> dict:
+    """Serve n clients from a child process; measure the server while they watch."""
+    url = f"ws://127.0.0.1:{server.port}"
+    child = subprocess.Popen(
+        [sys.executable, __file__, "--client", url, str(n), str(WARMUP_S), str(measure_s)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert child.stdout is not None
+    for line in child.stdout:
+        if line.startswith("READY"):
+            break
+    time.sleep(WARMUP_S)
+    sessions = server.sessions()
+    wall0, cpu0 = time.monotonic(), time.process_time()
+    sim0 = {sid: s.state.t for sid, s in sessions.items()}
+    time.sleep(measure_s)
+    wall1, cpu1 = time.monotonic(), time.process_time()
+    rss = rss_mb()
+    rtf = [(s.state.t - sim0[sid]) / (wall1 - wall0) for sid, s in sessions.items()]
+    clients = json.loads(child.stdout.read().strip().splitlines()[-1])
+    child.wait(timeout=60)
+    wait_for(lambda: len(server.sessions()) == 0)
+    return {
+        "n": n,
+        "cpu": (cpu1 - cpu0) / (wall1 - wall0),
+        "rtf": rtf,
+        "scene_hz": clients["scene_hz"],
+        "latency_s": clients["latency_s"],
+        "rss_mb": rss,
+    }
+
+
+def wait_for(predicate, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate() and time.monotonic() < deadline:
+        time.sleep(0.05)
+
+
+def rss_mb() -> float:
+    """Resident memory of this process, MB (Linux)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def idle_cpu(seconds: float = 2.0) -> float:
+    wall0, cpu0 = time.monotonic(), time.process_time()
+    time.sleep(seconds)
+    return (time.process_time() - cpu0) / (time.monotonic() - wall0)
+
+
+def holds(row: dict) -> bool:
+    return min(row["rtf"]) >= RTF_MIN and min(row["scene_hz"]) >= SCENE_HZ_MIN
+
+
+def print_table(rows: list[dict], idle: float, idle_rss: float) -> None:
+    print(f"\nidle server: CPU {100 * idle:.1f} % of one core, memory {idle_rss:.0f} MB")
+    header = (
+        f"{'sessions':>8} {'CPU %core':>9} {'CPU/session':>11} {'RTF min':>8} {'RTF med':>8} "
+        f"{'scene Hz min':>12} {'scene Hz med':>12} {'p50 ms':>7} {'p95 ms':>7} {'MB':>5} "
+        f"{'holds':>6}"
+    )
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        lat = np.array(r["latency_s"]) * 1000 if r["latency_s"] else np.array([np.nan])
+        per_session = 100 * (r["cpu"] - idle) / r["n"]
+        print(
+            f"{r['n']:>8} {100 * r['cpu']:>9.1f} {per_session:>10.2f}% "
+            f"{min(r['rtf']):>8.3f} {np.median(r['rtf']):>8.3f} "
+            f"{min(r['scene_hz']):>12.1f} {np.median(r['scene_hz']):>12.1f} "
+            f"{np.percentile(lat, 50):>7.0f} {np.percentile(lat, 95):>7.0f} "
+            f"{r['rss_mb']:>5.0f} {'yes' if holds(r) else 'no':>6}"
+        )
+    best = max((r["n"] for r in rows if holds(r)), default=0)
+    print(
+        f"\nmost concurrent sessions holding real time (RTF >= {RTF_MIN}, scene >= "
+        f"{SCENE_HZ_MIN:g} Hz): {best}"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sessions", default="1,4,8,16,24,32")
+    parser.add_argument("--measure", type=float, default=8.0, help="seconds measured per N")
+    parser.add_argument("--client", nargs=4, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.client:
+        url, n, warmup, measure_s = args.client
+        print(json.dumps(asyncio.run(run_clients(url, int(n), float(warmup), float(measure_s)))))
+        return
+    from console.server import ConsoleOptions, ConsoleServer
+    from sim.config import preset
+
+    counts = [int(x) for x in args.sessions.split(",")]
+    server = ConsoleServer(ConsoleOptions(preset("paper"), port=0, max_sessions=max(counts)))
+    try:
+        idle, idle_rss = idle_cpu(), rss_mb()
+        rows = []
+        for n in counts:
+            rows.append(run_load(server, n, args.measure))
+            print(f"measured {n} sessions", flush=True)
+    finally:
+        server.stop()
+    print_table(rows, idle, idle_rss)
+
+
+if __name__ == "__main__":
+    main()

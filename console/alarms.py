@@ -1,0 +1,87 @@
+"""Alarms: diver contact lost, too close, too far, thruster saturation, numerical fault.
+
+`active_conditions` reads one step's outputs against the thresholds in
+`sim.params.GuidanceParams`; `AlarmMonitor` turns those conditions into raise and clear
+events, holding each alarm for `clear_after_s` of sim time so a flickering condition gives
+one alarm, not a storm of notifications.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Protocol
+
+from sim.params import SimParams
+
+
+class Alarm(StrEnum):
+    CONTACT_LOST = "diver contact lost"
+    TOO_CLOSE = "too close to the diver"
+    TOO_FAR = "too far from the diver"
+    SATURATION = "thruster saturation"
+    FAULT = "numerical fault"
+
+
+@dataclass(frozen=True)
+class AlarmChange:
+    alarm: Alarm
+    raised: bool  # False: cleared
+    t: float  # sim time, s
+    detail: str
+
+
+class Readings(Protocol):
+    """What the alarms read from `sim.loop.Outputs`."""
+
+    @property
+    def range(self) -> float: ...  # m, AUV to the true diver
+
+    @property
+    def fix_age(self) -> float: ...  # s since the last accepted USBL fix
+
+    @property
+    def saturation(self) -> float: ...  # thrust allocation ratio, > 1 saturated
+
+
+def active_conditions(o: Readings | None, params: SimParams, fault: str | None) -> dict[Alarm, str]:
+    """The alarm conditions true now, each with a human detail."""
+    active: dict[Alarm, str] = {}
+    if fault is not None:
+        active[Alarm.FAULT] = fault
+    if o is None:
+        return active
+    g = params.guidance
+    if o.fix_age > g.alarm_contact_lost_s:
+        active[Alarm.CONTACT_LOST] = f"no USBL fix for {o.fix_age:.1f} s"
+    too_close = g.r_safe - g.alarm_close_margin
+    if o.range < too_close:
+        active[Alarm.TOO_CLOSE] = f"range {o.range:.1f} m < {too_close:.1f} m"
+    too_far = g.r_safe + g.alarm_far_m
+    if o.range > too_far:
+        active[Alarm.TOO_FAR] = f"range {o.range:.1f} m > {too_far:.1f} m"
+    if o.saturation > 1.0:
+        active[Alarm.SATURATION] = f"thrust demand {100 * o.saturation:.0f} % of the limit"
+    return active
+
+
+class AlarmMonitor:
+    """Raise an alarm as soon as its condition holds; clear it once the condition has been
+    false for `clear_after_s` of sim time."""
+
+    def __init__(self, clear_after_s: float = 1.0) -> None:
+        self.clear_after_s = clear_after_s
+        self.active: dict[Alarm, str] = {}
+        self._last_true: dict[Alarm, float] = {}
+
+    def update(self, t: float, conditions: dict[Alarm, str]) -> list[AlarmChange]:
+        changes = []
+        for alarm, detail in conditions.items():
+            self._last_true[alarm] = t
+            if alarm not in self.active:
+                changes.append(AlarmChange(alarm, True, t, detail))
+            self.active[alarm] = detail
+        for alarm in [a for a in self.active if a not in conditions]:
+            if t - self._last_true[alarm] >= self.clear_after_s:
+                changes.append(AlarmChange(alarm, False, t, self.active.pop(alarm)))
+        return changes

@@ -1,0 +1,339 @@
+"""The 3D scene, drawn directly in NED: x north, y east, z down (the viewer's up is -z).
+
+Node tree (every pose in {N} unless nested):
+
+| node                    | what                                                     |
+|-------------------------|----------------------------------------------------------|
+| /seabed                 | seabed grid at SEABED_DEPTH_M; water-coloured fog         |
+| /auv                    | body frame {B} with its axes; /auv/model the BlueROV2     |
+| /diver                  | the true diver, turned along its velocity                 |
+| /diver_hat              | the estimated diver: marker, 3-sigma ellipsoid, the path |
+| /p_d, /p_d_site         | p_d(gamma) and p_d(gamma_d) (or the R2 goal)              |
+| /site                   | the mission site marker                                   |
+| /handles/diver, /site   | drag gizmos (transform controls)                          |
+| /fixes                  | USBL fixes, fading out over FIX_FADE_S                    |
+| /trail/auv, /trail/diver| trails, fading with age                                   |
+| /current                | true (cyan) and estimated (orange) current at the AUV     |
+
+`update_fast` moves what moves every frame (about 30 Hz); `update_slow` (about 5 Hz) redraws
+what changes slowly. A dragged gizmo queues a command and is not moved by the view while
+the drag lasts.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Literal
+
+import numpy as np
+import viser
+
+from console.assets import asset_bytes
+from console.logview import recent_rows
+from console.session import ChangeParams, Session, SessionCommand
+from console.tuning import AREA_HALF_WIDTH_M, SEABED_DEPTH_M, clamp_position
+from sim import commands as cmd
+from sim.frames import rot_to_quat, rot_zyx
+from sim.loop import Outputs
+from sim.params import SimParams
+from sim.tracking import coast
+
+LabelAnchor = Literal["bottom-center", "top-center", "bottom-left", "top-left"]
+
+Color = tuple[int, int, int]
+AUV_COLOR: Color = (255, 176, 0)
+DIVER_COLOR: Color = (240, 244, 248)
+ESTIMATE_COLOR: Color = (43, 179, 192)
+P_D_COLOR: Color = (255, 214, 10)
+P_D_SITE_COLOR: Color = (150, 110, 255)
+FIX_COLOR: Color = (255, 70, 160)
+CURRENT_COLOR: Color = (60, 200, 255)
+CURRENT_HAT_COLOR: Color = (255, 140, 40)
+SITE_COLOR: Color = (225, 30, 40)
+WATER_COLOR: Color = (6, 30, 44)
+
+FIX_FADE_S = 12.0  # sim s for a fix to fade out
+TRAIL_S = 120.0  # sim s of trail
+TRAIL_POINTS = 400
+CURRENT_ARROW_M_PER_MPS = 12.0  # arrow length per m/s of current
+CURRENT_ANCHOR_ABOVE_M = 1.2
+TRAIL_COLUMNS = ("t", "x", "y", "z", "diver_x", "diver_y", "diver_z")
+MODEL_SCALE = 2.0
+HANDLE_SIZE_PX = 55.0
+HANDLE_ABOVE_M = {
+    "diver": 1.4,
+    "site": 3.2,
+}  # gizmo height above what it drags  # meshes drawn larger than life so they read at mission scale
+
+
+def faded(
+    times: np.ndarray, points: np.ndarray, t: float, fade_s: float, color: Color
+) -> tuple[np.ndarray, np.ndarray]:
+    """(points, colours) younger than fade_s, blended into the water colour with age."""
+    live = times > t - fade_s
+    age = np.clip((t - times[live]) / fade_s, 0.0, 1.0)[:, None]
+    colors = (1.0 - age) * np.array(color) + age * np.array(WATER_COLOR)
+    return points[live].astype(np.float32), colors.astype(np.uint8)
+
+
+def heading_quaternion(v_n: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Orientation that points a body x axis along v_n (yaw and pitch), or `fallback`
+    when v_n is too slow to define a direction."""
+    horizontal = math.hypot(v_n[0], v_n[1])
+    if horizontal < 0.02:
+        return fallback
+    pitch = -math.atan2(v_n[2], horizontal)
+    return rot_to_quat(rot_zyx(0.0, pitch, math.atan2(v_n[1], v_n[0])))
+
+
+def ellipsoid_pose(P_pos: np.ndarray, n_sigma: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+    """(wxyz, semi-axes) of the n-sigma ellipsoid of a 3x3 position covariance."""
+    values, vectors = np.linalg.eigh(0.5 * (P_pos + P_pos.T))
+    if np.linalg.det(vectors) < 0:
+        vectors[:, 0] = -vectors[:, 0]
+    return rot_to_quat(vectors), n_sigma * np.sqrt(np.maximum(values, 1e-6))
+
+
+def changed(old: object, new: np.ndarray, tol: float) -> bool:
+    """Whether `new` differs from the value `old` a handle holds by more than `tol`
+    (cheaper than a setter's own check, which matters at 30 Hz times many sessions)."""
+    return np.shape(old) != np.shape(new) or float(np.max(np.abs(np.subtract(old, new)))) > tol
+
+
+def water_gradient(height: int = 128) -> np.ndarray:
+    """(height, 2, 3) background image: lit water above, dark water below."""
+    top, bottom = np.array([16, 58, 78]), np.array(WATER_COLOR) * 0.5
+    w = np.linspace(0.0, 1.0, height)[:, None]
+    column = ((1.0 - w) * top + w * bottom).astype(np.uint8)
+    return np.repeat(column[:, None, :], 2, axis=1)
+
+
+def circle_segments(n: int = 96) -> np.ndarray:
+    """(n, 2, 3) segments of the unit circle in the horizontal plane."""
+    a = np.linspace(0.0, 2.0 * np.pi, n + 1)
+    ring = np.stack((np.cos(a), np.sin(a), np.zeros_like(a)), axis=1)
+    return np.stack((ring[:-1], ring[1:]), axis=1).astype(np.float32)
+
+
+class SceneView:
+    """One session's scene on a viser `SceneApi` (a client's or the shared one)."""
+
+    def __init__(
+        self,
+        scene: viser.SceneApi,
+        submit: Callable[[SessionCommand], None],
+        params: SimParams,
+    ) -> None:
+        self.scene = scene
+        self._submit = submit
+        self._dragging: set[str] = set()
+        self._diver_wxyz = np.array([1.0, 0.0, 0.0, 0.0])
+        self._params: SimParams | None = None  # the params last drawn
+        scene.set_up_direction("-z")
+        self._add_environment()
+        self._add_bodies()
+        self._add_guidance()
+        self._add_handles(params)
+        self.show_handles(True)
+
+    # -- building ------------------------------------------------------------------------
+
+    def _add_environment(self) -> None:
+        s, size = self.scene, 2 * AREA_HALF_WIDTH_M
+        s.configure_fog(35.0, 150.0, color=WATER_COLOR)
+        s.set_background_image(water_gradient(), format="png")
+        s.add_grid(
+            "/seabed",
+            size,
+            size,
+            plane="xy",
+            position=(0.0, 0.0, SEABED_DEPTH_M),
+            cell_size=1.0,
+            section_size=10.0,
+            cell_color=(28, 52, 60),
+            section_color=(52, 92, 104),
+            plane_color=(24, 44, 50),
+            plane_opacity=0.9,
+            shadow_opacity=0.3,
+        )
+        s.add_frame("/ned", axes_length=2.0, axes_radius=0.06, origin_radius=0.12)
+        self._label("/ned/label", "N-E-D origin", -0.4)
+
+    def _label(
+        self, name: str, text: str, down_m: float, anchor: LabelAnchor = "bottom-center"
+    ) -> viser.LabelHandle:
+        """A small label `down_m` below (negative: above) its parent node."""
+        return self.scene.add_label(
+            name, text, position=(0.0, 0.0, down_m), anchor=anchor, font_screen_scale=0.75
+        )
+
+    def _cloud(self, name: str, color: Color, size: float) -> viser.PointCloudHandle:
+        empty = np.zeros((1, 3), np.float32)
+        return self.scene.add_point_cloud(
+            name, empty, color, point_size=size, point_shape="circle", precision="float32"
+        )
+
+    def _add_bodies(self) -> None:
+        s = self.scene
+        self.auv = s.add_frame("/auv", axes_length=1.4, axes_radius=0.04, origin_radius=0.05)
+        self._add_model("/auv/model", "bluerov2_heavy.glb", (0.46, 0.58, 0.25), AUV_COLOR)
+        self._label("/auv/label", "AUV", -1.0)
+        self.diver = s.add_frame("/diver", show_axes=False)
+        self.diver_body = s.add_frame("/diver/body", show_axes=False)
+        self._add_model("/diver/body/model", "diver.glb", (1.8, 0.58, 0.5), DIVER_COLOR)
+        self._label("/diver/label", "diver", -1.0)
+        self.site = s.add_frame("/site", show_axes=False)
+        self._add_model("/site/model", "site_marker.glb", (0.8, 0.8, 1.6), SITE_COLOR, 1.5)
+        self._label("/site/label", "mission site", -2.6)
+
+    def _add_model(
+        self,
+        name: str,
+        asset: str,
+        size: tuple[float, float, float],
+        color: Color,
+        scale: float = MODEL_SCALE,
+    ) -> None:
+        data = asset_bytes(asset)
+        if data is not None:
+            self.scene.add_glb(name, data, scale=scale)
+        else:
+            self.scene.add_box(name, color, tuple(scale * x for x in size))
+
+    def _add_guidance(self) -> None:
+        s = self.scene
+        self.diver_hat = s.add_frame("/diver_hat", show_axes=False)
+        s.add_icosphere("/diver_hat/marker", 0.15, ESTIMATE_COLOR)
+        self.ellipsoid = s.add_icosphere(
+            "/diver_hat/ellipsoid",
+            1.0,
+            ESTIMATE_COLOR,
+            opacity=0.22,
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self.path = s.add_line_segments(
+            "/diver_hat/path",
+            circle_segments(),
+            P_D_COLOR,
+            thickness=2.5,
+            thickness_units="screen",
+        )
+        self._label("/diver_hat/label", "diver estimate", 0.8, "top-center")
+        self.p_d = s.add_icosphere("/p_d", 0.22, P_D_COLOR)
+        self._label("/p_d/label", "p_d(γ)", -0.4, "bottom-left")
+        self.p_d_site = s.add_icosphere("/p_d_site", 0.18, P_D_SITE_COLOR)
+        self._label("/p_d_site/label", "p_d(γ_d)", 0.4, "top-left")
+        self.fixes = self._cloud("/fixes", FIX_COLOR, 0.07)
+        self.trail_auv = self._cloud("/trail/auv", AUV_COLOR, 0.04)
+        self.trail_diver = self._cloud("/trail/diver", DIVER_COLOR, 0.04)
+        self.current = s.add_frame("/current", show_axes=False)
+        self.current_arrows = s.add_arrows(
+            "/current/arrows",
+            np.zeros((2, 2, 3), np.float32),
+            np.array([CURRENT_COLOR, CURRENT_HAT_COLOR]),
+            shaft_radius=0.06,
+            head_radius=0.18,
+            head_length=0.4,
+        )
+        self.current_label = self._label("/current/label", "current", 0.0, "bottom-left")
+
+    def _add_handles(self, params: SimParams) -> None:
+        """Drag gizmos floating above the diver and the site (not hiding them)."""
+        self.handles: dict[str, viser.TransformControlsHandle] = {}
+        for name in HANDLE_ABOVE_M:
+            handle = self.scene.add_transform_controls(
+                f"/handles/{name}",
+                scale=HANDLE_SIZE_PX,
+                fixed=True,
+                disable_rotations=True,
+                depth_test=False,
+                opacity=0.85,
+            )
+            handle.on_update(self._drag_callback(name))
+            self.handles[name] = handle
+        self._place_handles({"diver": params.diver.p0_n, "site": params.guidance.site_n})
+
+    def _place_handles(self, targets: dict[str, object]) -> None:
+        for name, handle in self.handles.items():
+            if name not in self._dragging:
+                handle.position = np.asarray(targets[name]) - (0.0, 0.0, HANDLE_ABOVE_M[name])
+
+    def _drag_callback(self, name: str) -> Callable[[viser.TransformControlsEvent], None]:
+        def on_drag(event: viser.TransformControlsEvent) -> None:
+            if event.phase == "start":
+                self._dragging.add(name)
+            elif event.phase == "end":
+                self._dragging.discard(name)
+            handle = clamp_position(event.target.position)
+            if handle is None:
+                return
+            p = clamp_position((handle[0], handle[1], handle[2] + HANDLE_ABOVE_M[name]))
+            assert p is not None
+            if name == "diver":
+                self._submit(cmd.MoveDiver(p))
+            else:
+                self._submit(ChangeParams({"guidance.site_n": p}))
+
+        return on_drag
+
+    # -- updating ------------------------------------------------------------------------
+
+    def show_handles(self, visible: bool) -> None:
+        for handle in self.handles.values():
+            handle.visible = visible
+
+    def update_fast(self, o: Outputs) -> None:
+        """Poses that move every frame, and what the params draw as soon as they change."""
+        if o.params is not self._params:
+            self._params = o.params
+            r = o.params.guidance.r_safe
+            self.path.scale = (r, r, 1.0)
+            self.site.position = o.params.guidance.site_n
+        self.auv.position = o.eta[:3]
+        self.auv.wxyz = o.q_nb
+        self.diver.position = o.diver_p
+        wxyz = heading_quaternion(o.diver_v, self._diver_wxyz)
+        if changed(self._diver_wxyz, wxyz, 1e-4):
+            self.diver_body.wxyz = self._diver_wxyz = wxyz
+        self.diver_hat.position = o.diver_p_hat
+        self.p_d.position = o.p_d
+
+    def update_slow(self, o: Outputs) -> None:
+        """What changes slowly: p_d(gamma_d), uncertainty, current, drag handles."""
+        self.p_d_site.position = o.p_d_site
+        P = coast(o.params.filter, o.tracker, o.t).P[:3, :3]
+        wxyz, axes = ellipsoid_pose(P)
+        self.ellipsoid.wxyz = wxyz
+        if changed(self.ellipsoid.scale, axes, 1e-3):
+            self.ellipsoid.scale = tuple(axes)
+        self._update_current(o)
+        self._place_handles({"diver": o.diver_p, "site": o.params.guidance.site_n})
+
+    def _update_current(self, o: Outputs) -> None:
+        self.current.position = o.eta[:3] - np.array([0.0, 0.0, CURRENT_ANCHOR_ABOVE_M])
+        tips = CURRENT_ARROW_M_PER_MPS * np.array([o.current, o.current_hat])
+        arrows = np.stack((np.zeros_like(tips), tips), axis=1).astype(np.float32)
+        if changed(self.current_arrows.points, arrows, 5e-3):
+            self.current_arrows.points = arrows
+        self.current_label.position = tips[0]
+        text = f"current {np.linalg.norm(o.current):.2f} m/s"
+        if self.current_label.text != text:
+            self.current_label.text = text
+
+    def update_history(self, session: Session, t: float) -> None:
+        """Trails (from the log) and USBL fixes at sim time t, fading with age."""
+        rows = recent_rows(session.log, TRAIL_COLUMNS, TRAIL_S, TRAIL_POINTS)
+        fixes = list(session.fixes)
+        fix_times = np.array([f[0] for f in fixes])
+        fix_points = np.array([f[1] for f in fixes]).reshape(-1, 3)
+        for cloud, times, points, color, fade_s in (
+            (self.fixes, fix_times, fix_points, FIX_COLOR, FIX_FADE_S),
+            (self.trail_auv, rows[:, 0], rows[:, 1:4], AUV_COLOR, TRAIL_S),
+            (self.trail_diver, rows[:, 0], rows[:, 4:7], DIVER_COLOR, TRAIL_S),
+        ):
+            shown, colors = faded(times, points, t, fade_s, color)
+            cloud.visible = len(shown) > 0
+            if len(shown):
+                cloud.points, cloud.colors = shown, colors

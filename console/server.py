@@ -1,0 +1,168 @@
+"""The viser server: a session per browser tab (a workshop) or one shared session (a
+presenter), the session cap, the theme, and the share tunnel turned off.
+
+Per-tab sessions are built on `on_client_connect` with the client's own scene and GUI and
+freed on `on_client_disconnect`; a reload is a new client and gets a new session. With
+`shared`, one session draws on the server's scene and GUI, which every viewer sees and
+controls.
+"""
+
+from __future__ import annotations
+
+import random
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+
+import viser
+from viser import _messages as viser_messages
+from viser.theme import TitlebarConfig, TitlebarImage
+
+from console.assets import logo_data_url
+from console.scheduler import Scheduler
+from console.session import Session
+from console.view import Audience, SessionView, initial_camera
+from sim.config import Scenario
+
+TITLE = "AUV · Diver Mission Console"
+PANEL_LABEL = "Mission control"
+DEFAULT_MAX_SESSIONS = 16
+BRAND = (43, 179, 192)
+
+
+@dataclass(frozen=True)
+class ConsoleOptions:
+    scenario: Scenario
+    host: str = "127.0.0.1"
+    port: int = 8080
+    shared: bool = False
+    max_sessions: int = DEFAULT_MAX_SESSIONS
+
+
+def _accept_only_gui_values(server: viser.ViserServer) -> None:
+    """viser applies every key of a client's GuiUpdateMessage to the control's server-side
+    state (a raw client can send {"update_cb": []} and cut a shared control off for every
+    viewer); a browser only ever sends "value", so drop anything else before viser sees it."""
+    handlers = server._websock_server._incoming_handlers  # private: viser has no public hook
+    message_type = viser_messages.GuiUpdateMessage
+
+    def values_only(handler):
+        async def guarded(client_id, message):
+            message.updates = {k: v for k, v in message.updates.items() if k == "value"}
+            if message.updates:
+                await handler(client_id, message)
+
+        return guarded
+
+    handlers[message_type] = [values_only(h) for h in handlers.get(message_type, [])]
+
+
+class ConsoleServer:
+    def __init__(self, options: ConsoleOptions) -> None:
+        self.options = options
+        self.share_requests_refused = 0
+        self.viser = viser.ViserServer(host=options.host, port=options.port, verbose=False)
+        self.viser.request_share_url = self._refuse_share  # type: ignore[method-assign]
+        _accept_only_gui_values(self.viser)
+        self._configure()
+        self.scheduler = Scheduler()
+        self._lock = threading.Lock()
+        self._views: dict[int, SessionView | None] = {}  # None while being built
+        self.shared_view: SessionView | None = None
+        if options.shared:
+            audience = Audience(self._all_clients, self.viser.atomic)
+            self.shared_view = self._build(self.viser.scene, self.viser.gui, audience)
+            self.scheduler.add(self.shared_view)
+        self.viser.on_client_connect(self._on_connect)
+        self.viser.on_client_disconnect(self._on_disconnect)
+        self.scheduler.start()
+
+    @property
+    def port(self) -> int:
+        return self.viser.get_port()
+
+    @property
+    def url(self) -> str:
+        host = self.options.host
+        shown = f"[{host}]" if ":" in host else host
+        return f"http://{shown}:{self.port}"
+
+    def sessions(self) -> dict[int, Session]:
+        """Running sessions by client id (one entry, id -1, in shared mode)."""
+        if self.shared_view is not None:
+            return {-1: self.shared_view.session}
+        with self._lock:
+            return {cid: view.session for cid, view in self._views.items() if view is not None}
+
+    def stop(self) -> None:
+        self.scheduler.stop()
+        self.viser.stop()
+
+    def _refuse_share(self, verbose: bool = True) -> None:
+        """Replaces `ViserServer.request_share_url`: this console never opens a tunnel."""
+        self.share_requests_refused += 1
+        if verbose:
+            print("auv-console: refused a share-URL request (public tunnels are disabled)")
+
+    def _configure(self) -> None:
+        gui = self.viser.gui
+        logo = logo_data_url()
+        image = TitlebarImage(image_url_light=logo, image_url_dark=logo, image_alt=TITLE, href=None)
+        gui.configure_theme(
+            titlebar_content=TitlebarConfig(buttons=(), image=image),
+            control_width="medium",
+            dark_mode=True,
+            show_logo=False,
+            show_share_button=False,
+            brand_color=BRAND,
+        )
+        gui.set_panel_label(PANEL_LABEL)
+        self.viser.scene.set_up_direction("-z")
+        position, look_at = initial_camera(self.options.scenario)
+        camera = self.viser.initial_camera
+        camera.position, camera.look_at, camera.up = position, look_at, (0.0, 0.0, -1.0)
+
+    def _all_clients(self) -> list[viser.ClientHandle]:
+        return list(self.viser.get_clients().values())
+
+    def _build(self, scene: viser.SceneApi, gui: viser.GuiApi, audience: Audience) -> SessionView:
+        session = Session(self.options.scenario)
+        return SessionView(session, scene, gui, audience, time.monotonic(), random.random())
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        if self.options.shared:
+            return
+        with self._lock:
+            full = len(self._views) >= self.options.max_sessions
+            if not full:
+                self._views[client.client_id] = None
+        if full:
+            self._tell_full(client)
+            return
+        try:
+            view = self._build(client.scene, client.gui, Audience(lambda: [client], client.atomic))
+        except Exception:
+            traceback.print_exc()
+            with self._lock:
+                self._views.pop(client.client_id, None)
+            return
+        with self._lock:
+            if client.client_id in self._views:  # not gone while we were building
+                self._views[client.client_id] = view
+                self.scheduler.add(view)
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            view = self._views.pop(client.client_id, None)
+            if view is not None:
+                self.scheduler.remove(view)
+
+    def _tell_full(self, client: viser.ClientHandle) -> None:
+        limit = self.options.max_sessions
+        text = (
+            f"All {limit} simulation sessions of this console are in use. Close another "
+            "tab, or reload this page later to get your own session."
+        )
+        client.gui.add_markdown(f"### The console is full\n\n{text}")
+        client.add_notification("The console is full", text, color="yellow")

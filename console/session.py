@@ -1,0 +1,305 @@
+"""A console session: one simulation paced to the wall clock and driven by queued commands.
+
+The session is the one mutable owner of a simulation: its params, `SimState`, rng, `Log`,
+event log and alarms. Browser callbacks never touch it: they `submit` typed commands (the
+sim's own `sim.commands` or the session's `Pause`, `Resume`, `StepOnce`, `Reset`,
+`SetSpeed`, `ChangeParams`, `Snapshot`) and `advance` applies them between two steps.
+
+`advance(wall_dt)` owes the simulation `wall_dt * speed` seconds and runs the whole steps
+that pay for it, so the sim clock follows the wall clock without drift. One call does at
+most `MAX_CATCHUP_WALL_S` of wall time worth of steps and drops any older debt: a machine
+that cannot keep up runs at a lower real-time factor instead of spiralling.
+
+A numerical fault (`state.fault`, or an exception in `step`) stops this session with a
+message until `Reset`; it never leaves the session.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+from collections import deque
+from concurrent.futures import Future
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from console.alarms import AlarmChange, AlarmMonitor, active_conditions
+from sim import commands as cmd
+from sim.config import ConfigError, Scenario, with_changes
+from sim.log import Log
+from sim.loop import Outputs, SimState, apply_command, init_state, step
+from sim.params import SimParams
+
+SPEED_MIN, SPEED_MAX = 0.25, 10.0
+MAX_CATCHUP_WALL_S = 0.05  # wall time worth of steps one `advance` may run
+RTF_WINDOW_S = 2.0  # wall time over which the real-time factor is measured
+LOG_MAX_ROWS = 100_000  # a console log keeps the latest rows (hours of sim time)
+EVENTS_KEPT = 500
+MAX_COMMANDS_PER_TICK = 256
+FIXES_KEPT = 16  # latest USBL fixes kept for the scene
+
+
+@dataclass(frozen=True)
+class Pause:
+    pass
+
+
+@dataclass(frozen=True)
+class Resume:
+    pass
+
+
+@dataclass(frozen=True)
+class StepOnce:
+    """One sim step while paused."""
+
+
+@dataclass(frozen=True)
+class Reset:
+    """Start again at t = 0 with the current params, or with those of `scenario`."""
+
+    scenario: Scenario | None = None
+
+
+@dataclass(frozen=True)
+class SetSpeed:
+    factor: float  # clamped to [SPEED_MIN, SPEED_MAX]
+
+
+@dataclass(frozen=True)
+class ChangeParams:
+    """Dotted-path parameter changes, validated by `sim.config.with_changes`."""
+
+    changes: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class SessionSnapshot:
+    log: Log  # a copy, safe to read from any thread
+    params: SimParams
+    events: tuple[Event, ...]
+    scenario_name: str
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """Ask for a copy of the log, params and events (for downloads)."""
+
+    reply: Future[SessionSnapshot] = field(default_factory=Future)
+
+
+ControlCommand = Pause | Resume | StepOnce | Reset | SetSpeed | ChangeParams | Snapshot
+SessionCommand = ControlCommand | cmd.Command
+SIM_COMMANDS = (
+    cmd.SetPositionMode,
+    cmd.SetHeadingMode,
+    cmd.DiverGesture,
+    cmd.MoveDiver,
+    cmd.SetDiverVelocity,
+)
+
+
+@dataclass(frozen=True)
+class Event:
+    """One line of the session's event log."""
+
+    t: float  # sim time, s
+    kind: str  # retask, change, alarm, clear, session, error
+    text: str
+    key: str = ""  # consecutive events with the same key replace each other
+
+
+class Session:
+    def __init__(self, scenario: Scenario) -> None:
+        self.speed = 1.0
+        self.paused = False
+        self.n_events = 0  # events ever logged (the deque keeps the latest)
+        self.n_applied = 0  # commands applied so far
+        self.events: deque[Event] = deque(maxlen=EVENTS_KEPT)
+        self._queue: queue.SimpleQueue[SessionCommand] = queue.SimpleQueue()
+        self._wall = 0.0  # wall time seen by `advance`, s
+        self._rtf_samples: deque[tuple[float, float]] = deque()
+        self.generation = 0
+        self._start(scenario)
+
+    # -- called from any thread ---------------------------------------------------------
+
+    def submit(self, command: SessionCommand) -> None:
+        """Queue a command for the next step boundary (thread-safe)."""
+        self._queue.put(command)
+
+    # -- called from the loop thread only -----------------------------------------------
+
+    @property
+    def running(self) -> bool:
+        return not self.paused and self.fault is None
+
+    @property
+    def rtf(self) -> float:
+        """Measured real-time factor (sim s per wall s) over the last RTF_WINDOW_S."""
+        if len(self._rtf_samples) < 2:
+            return math.nan
+        (w0, t0), (w1, t1) = self._rtf_samples[0], self._rtf_samples[-1]
+        return (t1 - t0) / (w1 - w0) if w1 - w0 > 0.2 else math.nan
+
+    def advance(self, wall_dt: float) -> int:
+        """Apply queued commands, then run the steps owed for `wall_dt` s of wall time.
+        Returns the number of steps run."""
+        self._apply_pending()
+        self._wall += wall_dt
+        steps = 0
+        if self.running:
+            dt = self.params.dt
+            cap = math.ceil(MAX_CATCHUP_WALL_S * self.speed / dt)
+            self._owed += wall_dt * self.speed
+            steps = min(int(self._owed / dt + 1e-6), cap)
+            self._owed = min(self._owed - steps * dt, cap * dt)
+            steps = self._run(steps)
+            self._sample_rtf()
+        self._update_alarms()
+        return steps
+
+    def _start(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.params = scenario.params
+        self.rng = np.random.default_rng(self.params.seed)
+        self.state: SimState = init_state(self.params, self.rng)
+        self.outputs: Outputs | None = None
+        self.fixes: deque[tuple[float, np.ndarray]] = deque(maxlen=FIXES_KEPT)
+        self.log = Log.with_capacity(4096, LOG_MAX_ROWS)
+        self.fault: str | None = None
+        self.alarms = AlarmMonitor()
+        self._owed = 0.0
+        self._rtf_samples.clear()
+        self.generation += 1
+
+    def _run(self, n: int) -> int:
+        for k in range(n):
+            if not self._step():
+                return k
+        return n
+
+    def _step(self) -> bool:
+        """One sim step; False once a fault stopped the session."""
+        k = self.state.k
+        try:
+            with np.errstate(all="ignore"):
+                state, outputs = step(self.state, None, self.params, self.rng)
+        except Exception as error:  # a failing step stops this session, never the server
+            self._stop_on_fault(f"{type(error).__name__} in step: {error}")
+            return False
+        self.state, self.outputs = state, outputs
+        if k % self.params.log_every == 0:
+            self.log.record(outputs)
+        if outputs.new_fix is not None:
+            self.fixes.append((outputs.t, outputs.new_fix))
+        if state.fault is not None:
+            self._stop_on_fault(state.fault)
+            return False
+        return True
+
+    def _stop_on_fault(self, message: str) -> None:
+        self.fault = message
+        self._log("error", f"simulation stopped: {message}. Reset to start again.")
+
+    def _sample_rtf(self) -> None:
+        self._rtf_samples.append((self._wall, self.state.t))
+        while self._wall - self._rtf_samples[0][0] > RTF_WINDOW_S:
+            self._rtf_samples.popleft()
+
+    def _update_alarms(self) -> None:
+        conditions = active_conditions(self.outputs, self.params, self.fault)
+        for change in self.alarms.update(self.state.t, conditions):
+            self._log_alarm(change)
+
+    def _log_alarm(self, change: AlarmChange) -> None:
+        if change.raised:
+            self._log("alarm", f"ALARM {change.alarm.value}: {change.detail}")
+        else:
+            self._log("clear", f"cleared: {change.alarm.value}")
+
+    def _log(self, kind: str, text: str, key: str = "") -> None:
+        event = Event(self.state.t, kind, text, key)
+        if key and self.events and self.events[-1].key == key:
+            self.events[-1] = event
+            return
+        self.events.append(event)
+        self.n_events += 1
+
+    def _apply_pending(self) -> None:
+        """Apply what was queued before this boundary, at most MAX_COMMANDS_PER_TICK: a flood
+        of commands waits for later boundaries instead of starving the loop."""
+        for _ in range(min(self._queue.qsize(), MAX_COMMANDS_PER_TICK)):
+            self._apply(self._queue.get_nowait())
+            self.n_applied += 1
+
+    def _apply(self, command: SessionCommand) -> None:
+        if isinstance(command, SIM_COMMANDS):
+            self._apply_sim_command(command)
+        elif isinstance(command, ChangeParams):
+            self._change_params(command.changes)
+        elif isinstance(command, Snapshot):
+            command.reply.set_result(self._snapshot())
+        else:
+            self._apply_control(command)
+
+    def _apply_control(self, command: ControlCommand) -> None:
+        if isinstance(command, Pause | Resume):
+            self.paused = isinstance(command, Pause)
+            self._owed = 0.0
+            self._rtf_samples.clear()
+            self._log("session", "paused" if self.paused else "running", key="run")
+        elif isinstance(command, StepOnce):
+            if self.paused and self.fault is None:
+                self._run(1)
+        elif isinstance(command, SetSpeed):
+            self.speed = min(max(float(command.factor), SPEED_MIN), SPEED_MAX)
+            self._rtf_samples.clear()
+            self._log("session", f"speed x{self.speed:g}", key="speed")
+        elif isinstance(command, Reset):
+            self._start(command.scenario or replace(self.scenario, params=self.params))
+            self._log("session", f"reset: scenario {self.scenario.name}")
+
+    def _apply_sim_command(self, command: cmd.Command) -> None:
+        self.state = apply_command(self.state, command, self.params)
+        self._log(*describe(command, self.state))
+
+    def _change_params(self, changes: dict[str, Any]) -> None:
+        try:
+            params = with_changes(self.params, changes)
+        except ConfigError as error:
+            self._log("error", "rejected: " + "; ".join(error.problems))
+            return
+        if params == self.params:
+            return
+        self.params = params
+        text = ", ".join(f"{path} = {_shown(value)}" for path, value in changes.items())
+        self._log("change", text, key="change:" + ",".join(changes))
+
+    def _snapshot(self) -> SessionSnapshot:
+        log = Log(self.log.rows().copy(), self.log.max_rows, self.log.n)
+        return SessionSnapshot(log, self.params, tuple(self.events), self.scenario.name)
+
+
+def describe(command: cmd.Command, state: SimState) -> tuple[str, str, str]:
+    """(kind, text, key) of the event that logs an applied sim command."""
+    g = state.guidance
+    modes = f"position {g.position_mode.value}, heading {g.heading_mode.value}"
+    if isinstance(command, cmd.DiverGesture):
+        return "retask", f"gesture {command.gesture.value}: {modes}", ""
+    if isinstance(command, cmd.SetPositionMode | cmd.SetHeadingMode):
+        return "retask", f"operator: {modes}", ""
+    if isinstance(command, cmd.MoveDiver):
+        return "change", f"diver moved to {_shown(command.p_n)} m", "diver"
+    assert isinstance(command, cmd.SetDiverVelocity)
+    return "change", f"diver swims at {_shown(command.v_n)} m/s", "diver_v"
+
+
+def _shown(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.3g}"
+    if isinstance(value, tuple | list):
+        return "(" + ", ".join(_shown(v) for v in value) + ")"
+    return str(getattr(value, "value", value))

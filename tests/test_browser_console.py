@@ -1,0 +1,82 @@
+"""A real browser: headless Debian chromium (Playwright) loads the console, shows the 3D
+canvas and the panels, and a gesture click and a slider move reach the server-side sim."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from browser import launch_chromium, open_viser_page, skip_unless_chromium
+from console_testing import console_server, wait_until
+from playwright.sync_api import Browser, Page
+
+from console.server import ConsoleServer
+from console.session import Session
+from sim.params import PositionMode
+
+pytestmark = [pytest.mark.browser, skip_unless_chromium]
+ARTIFACTS = Path(__file__).resolve().parent.parent / "artifacts"
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Browser]:
+    with launch_chromium() as b:
+        yield b
+
+
+@pytest.fixture
+def server() -> Iterator[ConsoleServer]:
+    with console_server() as s:
+        yield s
+
+
+def the_session(server: ConsoleServer) -> Session:
+    assert wait_until(lambda: len(server.sessions()) == 1)
+    return next(iter(server.sessions().values()))
+
+
+def slider_thumb(page: Page, label: str):
+    """The slider next to a GUI label."""
+    row = page.get_by_text(label, exact=True).locator(
+        "xpath=ancestor::div[.//*[@role='slider']][1]"
+    )
+    return row.get_by_role("slider").first
+
+
+def test_browser_drives_the_sim(browser: Browser, server: ConsoleServer) -> None:
+    page = open_viser_page(browser, server.url, ready_text="Diver gestures", timeout_s=60)
+    try:
+        session = the_session(server)
+        canvas = page.locator("canvas").first
+        box = canvas.bounding_box()
+        assert box is not None and box["width"] > 300 and box["height"] > 300
+        for text in ("Telemetry", "Range to diver [m]", "R1 · follow diver", "Simulation"):
+            assert page.get_by_text(text).first.is_visible()
+        assert wait_until(lambda: session.outputs is not None)
+        start = session.outputs.eta[:3].copy()
+
+        page.get_by_role("button", name="Stay here · R2").click()
+        assert wait_until(lambda: session.state.guidance.position_mode is PositionMode.HOLD)
+        page.get_by_text("R2 · hold position").first.wait_for(state="visible")
+
+        page.get_by_role("tab", name="Tuning").click()
+        k_p = session.params.gains.k_p
+        thumb = slider_thumb(page, "k_p [1/s]")
+        thumb.focus()
+        for _ in range(5):
+            thumb.press("ArrowRight")
+        assert wait_until(lambda: session.params.gains.k_p == pytest.approx(k_p + 0.05))
+
+        assert wait_until(lambda: session.state.t > 3.0)
+        moved = np.linalg.norm(session.outputs.eta[:3] - start)
+        assert moved > 0.2, f"the AUV moved only {moved:.3f} m"
+        page.get_by_role("tab", name="Mission").click()
+        time.sleep(1.0)  # let the plots and the scene catch up for the picture
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "console_browser.png"))
+        assert (ARTIFACTS / "console_browser.png").stat().st_size > 10_000
+    finally:
+        page.close()

@@ -1,0 +1,215 @@
+"""Driving the GUI handles from Python (viser fires callbacks with client=None): gestures
+retask guidance, sliders change params in the running sim, bad values are clamped or
+ignored, resets write the params back, downloads carry the log and metrics."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from console_testing import VirtualClock, blow_up, offline_view, wait_until
+
+from console.panels import SPEEDS
+from console.scheduler import Scheduler
+from console.view import Audience, SessionView, export
+from sim.commands import Gesture
+from sim.config import PRESETS
+from sim.log import COLUMNS
+from sim.params import HeadingMode, PositionMode, UsblModel
+
+
+@pytest.fixture
+def view() -> Iterator[SessionView]:
+    with offline_view() as v:
+        yield v
+
+
+@pytest.fixture
+def clock() -> VirtualClock:
+    return VirtualClock()
+
+
+def slider(view: SessionView, path: str):
+    return view.panel.param_handles[path]
+
+
+def test_gesture_buttons_retask_guidance_and_light_up(
+    view: SessionView, clock: VirtualClock
+) -> None:
+    clock.run(view, 1.0)
+    buttons = view.panel.gesture_buttons
+    buttons[Gesture.GO_TO_SITE].value = True  # a click
+    buttons[Gesture.POINT_TO_SITE].value = True
+    clock.run(view, 0.5)
+    g = view.session.state.guidance
+    assert (g.position_mode, g.heading_mode) == (PositionMode.GO_TO, HeadingMode.FACE_SITE)
+    assert buttons[Gesture.GO_TO_SITE].color == "teal"
+    assert buttons[Gesture.FOLLOW_ME].color == "dark"
+    assert "R2 · go to site" in view.panel.status.content
+    assert "gesture go_to_site" in view.panel.events.content
+
+
+def test_a_gain_slider_changes_the_running_sim(view: SessionView, clock: VirtualClock) -> None:
+    clock.run(view, 0.2)
+    slider(view, "gains.k_p").value = 0.7
+    slider(view, "gains.k_omega").value = 2.5
+    clock.run(view, 0.1)
+    gains = view.session.params.gains
+    assert (gains.k_p, gains.k_omega) == (0.7, 2.5)
+    assert view.session.outputs is not None and view.session.outputs.params.gains.k_p == 0.7
+
+
+@pytest.mark.parametrize(
+    ("sent", "expected_k_p"),
+    [(99.0, 5.0), (-3.0, 0.01), (math.nan, None), (math.inf, None)],
+)
+def test_out_of_range_values_are_clamped_and_non_numbers_ignored(
+    view: SessionView, clock: VirtualClock, sent: float, expected_k_p: float | None
+) -> None:
+    before = view.session.params.gains.k_p
+    handle = slider(view, "gains.k_p")
+    handle.value = sent
+    clock.run(view, 0.1)
+    k_p = view.session.params.gains.k_p
+    assert k_p == (before if expected_k_p is None else expected_k_p)
+    assert handle.value == k_p  # the browser is shown what the server took
+
+
+def test_current_sliders_set_the_current_vector(view: SessionView, clock: VirtualClock) -> None:
+    speed, towards, vertical = view.panel.vectors["current"].handles
+    speed.value, towards.value, vertical.value = 0.4, 90.0, 5.0  # vertical is clamped
+    clock.run(view, 0.1)
+    np.testing.assert_allclose(view.session.params.current.v_n, (0.0, 0.4, 0.2), atol=1e-12)
+    np.testing.assert_allclose(view.session.outputs.current, (0.0, 0.4, 0.2), atol=1e-12)
+
+
+def test_a_bad_vector_component_puts_back_the_last_good_one(
+    view: SessionView, clock: VirtualClock
+) -> None:
+    speed, towards, _ = view.panel.vectors["current"].handles
+    towards.value = 90.0
+    clock.run(view, 0.1)
+    towards.value = math.nan
+    speed.value = 0.3
+    clock.run(view, 0.1)
+    assert towards.value == 90.0
+    np.testing.assert_allclose(view.session.params.current.v_n, (0.0, 0.3, 0.0), atol=1e-12)
+
+
+def test_diver_swim_sliders_set_the_diver_velocity(view: SessionView, clock: VirtualClock) -> None:
+    speed, heading, depth_rate = view.panel.vectors["diver_v"].handles
+    speed.value, heading.value, depth_rate.value = 0.5, 180.0, 0.1
+    clock.run(view, 0.1)
+    np.testing.assert_allclose(view.session.state.diver.v_n, (-0.5, 0.0, 0.1), atol=1e-12)
+
+
+def test_radius_model_noise_and_sensor_model(view: SessionView, clock: VirtualClock) -> None:
+    slider(view, "guidance.r_safe").value = 6.5
+    slider(view, "sensors.sigma_xyz").value = 1.2
+    slider(view, "sensors.dropout_prob").value = 0.3
+    slider(view, "model_error").value = 0.25
+    view.panel.param_handles["sensors.usbl_model"].value = "realistic"
+    clock.run(view, 0.5)
+    p = view.session.params
+    assert (p.guidance.r_safe, p.sensors.sigma_xyz, p.sensors.dropout_prob) == (6.5, 1.2, 0.3)
+    assert (p.model_error, p.sensors.usbl_model) == (0.25, UsblModel.REALISTIC)
+    assert view.scene.path.scale == (6.5, 6.5, 1.0)  # the drawn path follows r_safe
+
+
+def test_unknown_choices_are_put_back(view: SessionView, clock: VirtualClock) -> None:
+    model = view.panel.param_handles["sensors.usbl_model"]
+    model.value = "sonar-from-the-future"
+    view.panel.speed_group.value = "1000"
+    view.panel.run_group.value = "Explode"
+    clock.run(view, 0.1)
+    assert model.value == "paper" and view.session.params.sensors.usbl_model is UsblModel.PAPER
+    assert view.session.speed == 1.0 and not view.session.paused
+
+
+def test_run_controls(view: SessionView, clock: VirtualClock) -> None:
+    view.panel.speed_group.value = "5"
+    clock.run(view, 1.0)
+    assert view.session.speed == SPEEDS["5"]
+    assert view.session.state.t == pytest.approx(5.0, abs=0.02)
+    view.panel.run_group.value = "Pause"
+    clock.run(view, 0.5)
+    k = view.session.state.k
+    view.panel.run_group.value = "Step"
+    clock.run(view, 0.5)
+    assert view.session.state.k == k + 1
+    view.panel.run_group.value = "Restart"
+    clock.run(view, 0.1)
+    assert view.session.state.k == 0 and view.session.paused
+
+
+def test_a_preset_resets_the_sim_and_the_sliders(view: SessionView, clock: VirtualClock) -> None:
+    slider(view, "gains.k_p").value = 3.0
+    clock.run(view, 0.5)
+    assert "strong_current" in PRESETS
+    view.panel.scenario_choice.value = "strong_current"
+    clock.run(view, 0.1)
+    session = view.session
+    assert session.scenario.name == "strong_current" and session.state.t < 0.2
+    assert session.params.current.v_n == (0.0, 0.35, 0.0)
+    assert slider(view, "gains.k_p").value == session.params.gains.k_p != 3.0
+    assert view.panel.vectors["current"].handles[0].value == pytest.approx(0.35)
+    view.panel.scenario_choice.value = "no-such-preset"
+    clock.run(view, 0.1)
+    assert session.scenario.name == "strong_current"
+
+
+def test_downloads_carry_the_log_and_the_metrics() -> None:
+    with offline_view() as view:
+        received: dict[str, bytes] = {}
+
+        class Viewer:
+            def send_file_download(self, name: str, content: bytes, **_: object) -> None:
+                received[name] = content
+
+        view.audience = Audience(lambda: [Viewer()], view.audience.atomic)  # type: ignore[list-item]
+        scheduler = Scheduler()
+        scheduler.add(view)
+        scheduler.start()
+        try:
+            assert wait_until(lambda: view.session.state.t > 1.0)
+            for kind in ("csv", "metrics"):
+                thread = threading.Thread(target=view.download, args=(kind, None))
+                thread.start()
+                thread.join(timeout=30)
+        finally:
+            scheduler.stop()
+    csv_name = next(n for n in received if n.endswith(".csv"))
+    header, *rows = received[csv_name].decode().splitlines()
+    assert [h.split(" [")[0] for h in header.split(",")] == list(COLUMNS)
+    assert len(rows) >= 10
+    report = json.loads(received[next(n for n in received if n.endswith(".json"))])
+    assert report["scenario"] == "paper"
+    assert report["metrics"]["duration_s"] > 0.9
+    assert report["params"]["gains"]["k_p"] == view.session.params.gains.k_p
+
+
+def test_export_of_an_empty_log_is_valid(view: SessionView) -> None:
+    from console.session import Snapshot
+
+    request = Snapshot()
+    view.session.submit(request)
+    view.session.advance(0.0)
+    name, content = export(request.reply.result(), "metrics")
+    assert name.endswith(".json") and json.loads(content)["metrics"] == {}
+
+
+def test_a_fault_is_shown_and_restart_recovers(view: SessionView, clock: VirtualClock) -> None:
+    clock.run(view, 0.5)
+    blow_up(view.session)
+    clock.run(view, 0.5)
+    status = view.panel.status.content
+    assert "Simulation stopped" in status and "numerical fault" in status
+    assert "simulation stopped" in view.panel.events.content
+    view.panel.run_group.value = "Restart"
+    clock.run(view, 0.5)
+    assert view.session.fault is None and view.session.state.t > 0.3
+    assert "Simulation stopped" not in view.panel.status.content

@@ -1,0 +1,125 @@
+"""Per-tab sessions over real websocket connections: independent sims, freed on
+disconnect, capped; and one shared session with --shared."""
+
+from __future__ import annotations
+
+import asyncio
+
+from console_testing import (
+    blow_up,
+    connect,
+    console_server,
+    poll,
+    wait_for_label,
+)
+
+from sim.params import PositionMode
+
+STAY = "Stay here · R2"
+K_P = "k_p [1/s]"
+
+
+def new_id(server, known: set[int]) -> int:
+    ids = set(server.sessions()) - known
+    assert len(ids) == 1
+    return ids.pop()
+
+
+def test_two_clients_get_independent_sessions() -> None:
+    async def scenario() -> None:
+        with console_server() as server:
+            async with await connect(server) as a:
+                assert await poll(lambda: len(server.sessions()) == 1)
+                id_a = new_id(server, set())
+                async with await connect(server) as b:
+                    assert await poll(lambda: len(server.sessions()) == 2)
+                    id_b = new_id(server, {id_a})
+                    await a.send_gui_value(await wait_for_label(a, STAY), True)
+                    await b.send_gui_value(await wait_for_label(b, K_P), 0.9)
+                    sessions = server.sessions()
+                    sa, sb = sessions[id_a], sessions[id_b]
+                    assert await poll(lambda: sb.params.gains.k_p == 0.9)
+                    assert await poll(lambda: sa.state.guidance.position_mode is PositionMode.HOLD)
+                    assert sb.state.guidance.position_mode is PositionMode.FOLLOW
+                    assert sa.params.gains.k_p != 0.9
+                    assert await poll(lambda: sa.state.t > 1.0 and sb.state.t > 1.0)
+                    assert await b.wait_for(sees_the_auv_move, timeout=30)
+
+    asyncio.run(scenario())
+
+
+def test_disconnect_frees_the_session() -> None:
+    async def scenario() -> None:
+        with console_server() as server:
+            client = await connect(server)
+            assert await poll(lambda: len(server.sessions()) == 1 and len(server.scheduler) == 1)
+            await client.close()
+            assert await poll(lambda: len(server.sessions()) == 0 and len(server.scheduler) == 0)
+
+    asyncio.run(scenario())
+
+
+def test_the_cap_is_enforced_and_a_freed_slot_is_reused() -> None:
+    async def scenario() -> None:
+        with console_server(max_sessions=2) as server:
+            a, b = await connect(server), await connect(server)
+            assert await poll(lambda: len(server.sessions()) == 2)
+            c = await connect(server)
+            told = await c.wait_for(lambda cl: _full_message(cl), timeout=30)
+            assert told, "the newcomer was not told the console is full"
+            assert len(server.sessions()) == 2 and len(server.scheduler) == 2
+            await a.close()
+            assert await poll(lambda: len(server.sessions()) == 1)
+            d = await connect(server)
+            assert await poll(lambda: len(server.sessions()) == 2)
+            for client in (b, c, d):
+                await client.close()
+
+    asyncio.run(scenario())
+
+
+def sees_the_auv_move(client) -> bool:
+    pose = client.poses.get("/auv")
+    return pose is not None and pose.position != (0.0, 0.0, 0.0)
+
+
+def _full_message(client) -> bool:
+    return any("console is full" in str(e.props.get("_markdown", "")) for e in client.gui.values())
+
+
+def test_shared_mode_runs_one_session_for_every_viewer() -> None:
+    async def scenario() -> None:
+        with console_server(shared=True) as server:
+            async with await connect(server) as a, await connect(server) as b:
+                assert list(server.sessions()) == [-1]
+                session = server.sessions()[-1]
+                await a.send_gui_value(await wait_for_label(a, STAY), True)
+                assert await poll(lambda: session.state.guidance.position_mode is PositionMode.HOLD)
+                await b.send_gui_value(await wait_for_label(b, K_P), 1.5)
+                assert await poll(lambda: session.params.gains.k_p == 1.5)
+                assert await a.wait_for(lambda cl: cl.gui[cl.gui_uuid(K_P)].value == 1.5, 30)
+
+    asyncio.run(scenario())
+
+
+def test_a_fault_in_one_session_leaves_the_others_and_the_server_running() -> None:
+    async def scenario() -> None:
+        with console_server() as server:
+            async with await connect(server) as a:
+                assert await poll(lambda: len(server.sessions()) == 1)
+                sa = server.sessions()[new_id(server, set())]
+                b = await connect(server)
+                assert await poll(lambda: len(server.sessions()) == 2)
+                sb = next(s for s in server.sessions().values() if s is not sa)
+                assert await poll(lambda: blow_up(sa))
+                t = sb.state.t
+                await b.receive_for(1.0)
+                assert sb.fault is None and sb.state.t > t + 0.5
+                restart = await wait_for_label(a, "Simulation")
+                await a.send_gui_value(restart, "Restart")
+                assert await poll(lambda: sa.fault is None and sa.state.t > 0.5)
+                async with await connect(server) as c:
+                    assert await wait_for_label(c, K_P)
+                await b.close()
+
+    asyncio.run(scenario())
