@@ -3,7 +3,8 @@
 `active_conditions` reads one step's outputs against the thresholds in
 `sim.params.GuidanceParams`; `AlarmMonitor` turns those conditions into raise and clear
 events, holding each alarm for `clear_after_s` of sim time so a flickering condition gives
-one alarm, not a storm of notifications.
+one alarm, not a storm of notifications. Thruster saturation is raised only once the demand
+has exceeded the limit for `RAISE_AFTER_S` continuously: a start-up transient is no alarm.
 """
 
 from __future__ import annotations
@@ -41,7 +42,10 @@ class Readings(Protocol):
     def fix_age(self) -> float: ...  # s since the last accepted USBL fix
 
     @property
-    def saturation(self) -> float: ...  # thrust allocation ratio, > 1 saturated
+    def saturation(self) -> float: ...  # peak thruster demand / limit, > 1 saturated
+
+
+RAISE_AFTER_S = {Alarm.SATURATION: 1.0}  # sim s a condition must hold before it is raised
 
 
 def active_conditions(o: Readings | None, params: SimParams, fault: str | None) -> dict[Alarm, str]:
@@ -66,17 +70,22 @@ def active_conditions(o: Readings | None, params: SimParams, fault: str | None) 
 
 
 class AlarmMonitor:
-    """Raise an alarm as soon as its condition holds; clear it once the condition has been
-    false for `clear_after_s` of sim time."""
+    """Raise an alarm once its condition has held for its `RAISE_AFTER_S` (others at once);
+    clear it once the condition has been false for `clear_after_s` of sim time."""
 
     def __init__(self, clear_after_s: float = 1.0) -> None:
         self.clear_after_s = clear_after_s
         self.active: dict[Alarm, str] = {}
         self._last_true: dict[Alarm, float] = {}
+        self._true_since: dict[Alarm, float] = {}  # start of each condition's current spell
 
     def update(self, t: float, conditions: dict[Alarm, str]) -> list[AlarmChange]:
         changes = []
+        self._true_since = {a: self._true_since.get(a, t) for a in conditions}
         for alarm, detail in conditions.items():
+            held = t - self._true_since[alarm]
+            if alarm not in self.active and held < RAISE_AFTER_S.get(alarm, 0.0):
+                continue
             self._last_true[alarm] = t
             if alarm not in self.active:
                 changes.append(AlarmChange(alarm, True, t, detail))

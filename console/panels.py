@@ -3,11 +3,17 @@
 Every callback validates and clamps what the browser sent (`console.tuning`) and only
 queues commands: the panel never touches the simulation. Values shown come from the
 session's params; after a reset they are written back with `sync`.
+
+viser runs callbacks on a thread pool: one lock serializes them (and `sync`), and each
+reads its handle's value inside the lock, so the latest value is the one submitted last.
+A value written by the panel itself runs no callback: a thread-local flag marks the
+writing thread only, so an operator's change arriving meanwhile is never dropped.
 """
 
 from __future__ import annotations
 
 import functools
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
@@ -112,7 +118,8 @@ class ControlPanel:
         self._status_html = ""
         self._events_html = ""
         params = actions.params()
-        self._syncing = False  # True while the server writes values: their callbacks do nothing
+        self._lock = threading.RLock()  # callbacks may write values that run callbacks
+        self._writing = threading.local()  # .active: this thread is putting a value back
         self.status = gui.add_html("")
         self._add_run_controls()
         tabs = gui.add_tab_group()
@@ -129,9 +136,9 @@ class ControlPanel:
 
     def _add_run_controls(self) -> None:
         run = self.gui.add_button_group("Simulation", RUN_ACTIONS)
-        run.on_click(lambda event: self._on_run(event.target.value))
+        run.on_click(self._serialized(lambda: self._on_run(run.value)))
         speed = self.gui.add_button_group("Speed ×", tuple(SPEEDS))
-        speed.on_click(lambda event: self._on_speed(event.target.value))
+        speed.on_click(self._serialized(lambda: self._on_speed(speed.value)))
         self.run_group, self.speed_group = run, speed
 
     def _on_run(self, action: object) -> None:
@@ -148,21 +155,23 @@ class ControlPanel:
             self.gesture_buttons = {}
             for spec in GESTURE_BUTTONS:
                 button = self.gui.add_button(spec.label, icon=spec.icon, color="dark")
-                button.on_click(self._gesture_callback(spec.gesture))
+                button.on_click(self._serialized(self._gesture_callback(spec.gesture)))
                 self.gesture_buttons[spec.gesture] = button
         with self.gui.add_folder("Diver swimming"):
             self._add_vector("diver_v", DIVER_SWIM, params.diver.v0_n, self._on_diver_swim)
         with self.gui.add_folder("View"):
             follow = self.gui.add_checkbox("Camera follows AUV", False)
-            follow.on_update(lambda _: self.actions.set_camera_follow(follow.value is True))
+            self._on_update(follow, lambda: self.actions.set_camera_follow(follow.value is True))
             handles = self.gui.add_checkbox("Drag handles (diver, site)", True)
-            handles.on_update(lambda _: self.actions.set_handles_visible(handles.value is True))
+            self._on_update(
+                handles, lambda: self.actions.set_handles_visible(handles.value is True)
+            )
             self.gui.add_html(render_legend())
         with self.gui.add_folder("Event log"):
             self.events = self.gui.add_html("")
 
-    def _gesture_callback(self, gesture: Gesture) -> Callable[[Any], None]:
-        return lambda _: self.actions.submit(cmd.DiverGesture(gesture))
+    def _gesture_callback(self, gesture: Gesture) -> Callable[[], None]:
+        return lambda: self.actions.submit(cmd.DiverGesture(gesture))
 
     def _add_tuning(self, params: SimParams) -> None:
         for title, sliders in GAIN_GROUPS.items():
@@ -193,12 +202,15 @@ class ControlPanel:
             self.scenario_choice = self.gui.add_dropdown(
                 "Preset", tuple(self.scenarios), initial_value=self.base.name
             )
-            self.scenario_choice.on_update(lambda _: self._on_scenario())
+            self._on_update(self.scenario_choice, self._on_scenario)
             self.description = self.gui.add_markdown(self._description(self.base))
             reset = self.gui.add_button("Reset to defaults", icon=viser.Icon.RESTORE)
-            reset.on_click(lambda _: self.actions.submit(Reset(self._chosen_scenario())))
+            reset.on_click(
+                self._serialized(lambda: self.actions.submit(Reset(self._chosen_scenario())))
+            )
         with self.gui.add_folder("Recording"):
             log = self.gui.add_button("Download log (CSV)", icon=viser.Icon.FILE_SPREADSHEET)
+            # downloads wait for the loop thread: outside the lock, which `sync` takes there
             log.on_click(lambda event: self.actions.download("csv", event.client))
             metrics = self.gui.add_button(
                 "Download metrics (JSON)", icon=viser.Icon.REPORT_ANALYTICS
@@ -220,8 +232,20 @@ class ControlPanel:
             self.param_handles[spec.path] = handle
 
     def _on_update(self, handle: viser.GuiInputHandle, callback: Callable[[], None]) -> None:
-        """Run `callback` when the browser (or a test) changes the value, not during sync."""
-        handle.on_update(lambda _: None if self._syncing else callback())
+        """Run `callback` when the browser (or a test) changes the value."""
+        handle.on_update(self._serialized(callback))
+
+    def _serialized(self, callback: Callable[[], None]) -> Callable[[object], None]:
+        """An event handler running `callback` under the panel's lock; not when the panel
+        itself puts a value back."""
+
+        def handler(_: object) -> None:
+            if getattr(self._writing, "active", False):
+                return
+            with self._lock:
+                callback()
+
+        return handler
 
     def _param_callback(
         self, spec: ParamSlider, handle: viser.GuiInputHandle
@@ -245,7 +269,7 @@ class ControlPanel:
             self._put_back(handle, fallback())
             return None
         if value != handle.value:
-            handle.value = value
+            self._put_back(handle, value)
         return value
 
     def _add_vector(
@@ -297,11 +321,11 @@ class ControlPanel:
 
     def _put_back(self, handle: viser.GuiInputHandle, value: object) -> None:
         """Show `value` again without treating it as an operator's change."""
-        self._syncing = True
+        self._writing.active = True
         try:
             handle.value = value
         finally:
-            self._syncing = False
+            self._writing.active = False
 
     def _on_scenario(self) -> None:
         name = self.scenario_choice.value
@@ -319,6 +343,10 @@ class ControlPanel:
 
     def sync(self, session: Session) -> None:
         """Show the session's params after a reset."""
+        with self._lock:
+            self._sync(session)
+
+    def _sync(self, session: Session) -> None:
         params = session.params
         for path, handle in self.param_handles.items():
             self._put_back(handle, param_value(params, path))

@@ -9,12 +9,14 @@ time where a thread per session fell to a 3 Hz scene (bench/bench_console.py).
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
-import traceback
+from collections.abc import Callable
 from typing import Protocol
 
 TICK_S = 0.01
+LOGGER = logging.getLogger(__name__)
 
 
 class Ticking(Protocol):
@@ -22,8 +24,15 @@ class Ticking(Protocol):
 
 
 class Scheduler:
-    def __init__(self, period_s: float = TICK_S) -> None:
+    """`on_error(view, error)` hears of a view that raised in `tick` (and was removed)."""
+
+    def __init__(
+        self,
+        period_s: float = TICK_S,
+        on_error: Callable[[Ticking, Exception], None] | None = None,
+    ) -> None:
         self.period_s = period_s
+        self.on_error = on_error
         self.load = 0.0  # smoothed fraction of the period spent ticking
         self._views: list[Ticking] = []
         self._lock = threading.Lock()
@@ -71,6 +80,8 @@ class Scheduler:
     def _tick(self, view: Ticking, now: float, wall_dt: float) -> None:
         try:
             view.tick(now, wall_dt)
-        except Exception:  # a broken view must not stop the other sessions
-            traceback.print_exc()
+        except Exception as error:  # a broken view must not stop the other sessions
+            LOGGER.exception("a session view failed and was stopped")
             self.remove(view)
+            if self.on_error is not None:
+                self.on_error(view, error)

@@ -9,18 +9,20 @@ controls.
 
 from __future__ import annotations
 
+import logging
 import random
 import threading
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Any
 
 import viser
 from viser import _messages as viser_messages
 from viser.theme import TitlebarConfig, TitlebarImage
 
 from console.assets import logo_data_url
-from console.scheduler import Scheduler
+from console.scheduler import Scheduler, Ticking
 from console.session import Session
 from console.view import Audience, SessionView, initial_camera
 from sim.config import Scenario
@@ -29,6 +31,7 @@ TITLE = "AUV · Diver Mission Console"
 PANEL_LABEL = "Mission control"
 DEFAULT_MAX_SESSIONS = 16
 BRAND = (43, 179, 192)
+LOGGER = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -40,18 +43,20 @@ class ConsoleOptions:
     max_sessions: int = DEFAULT_MAX_SESSIONS
 
 
-def _accept_only_gui_values(server: viser.ViserServer) -> None:
+def _accept_only_gui_values(websock: Any) -> None:
     """viser applies every key of a client's GuiUpdateMessage to the control's server-side
-    state (a raw client can send {"update_cb": []} and cut a shared control off for every
-    viewer); a browser only ever sends "value", so drop anything else before viser sees it."""
-    handlers = server._websock_server._incoming_handlers  # private: viser has no public hook
+    state (a raw client can send {"update_cb": []} and cut a control off); a browser only
+    ever sends "value", so drop anything else before viser sees it. `websock` is the
+    server's `_websock_server` (the shared GUI) or a client's `_websock_connection` (its
+    own GUI): private, viser has no public hook."""
+    handlers = websock._incoming_handlers
     message_type = viser_messages.GuiUpdateMessage
 
     def values_only(handler):
         async def guarded(client_id, message):
-            message.updates = {k: v for k, v in message.updates.items() if k == "value"}
-            if message.updates:
-                await handler(client_id, message)
+            updates = {k: v for k, v in message.updates.items() if k == "value"}
+            if updates:  # a copy: each connection's handlers are guarded by their own wrap
+                await handler(client_id, replace(message, updates=updates))
 
         return guarded
 
@@ -64,9 +69,9 @@ class ConsoleServer:
         self.share_requests_refused = 0
         self.viser = viser.ViserServer(host=options.host, port=options.port, verbose=False)
         self.viser.request_share_url = self._refuse_share  # type: ignore[method-assign]
-        _accept_only_gui_values(self.viser)
+        _accept_only_gui_values(self.viser._websock_server)
         self._configure()
-        self.scheduler = Scheduler()
+        self.scheduler = Scheduler(on_error=self._on_view_error)
         self._lock = threading.Lock()
         self._views: dict[int, SessionView | None] = {}  # None while being built
         self.shared_view: SessionView | None = None
@@ -131,6 +136,7 @@ class ConsoleServer:
         return SessionView(session, scene, gui, audience, time.monotonic(), random.random())
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
+        _accept_only_gui_values(client._websock_connection)
         if self.options.shared:
             return
         with self._lock:
@@ -156,7 +162,25 @@ class ConsoleServer:
         with self._lock:
             view = self._views.pop(client.client_id, None)
             if view is not None:
+                view.close()
                 self.scheduler.remove(view)
+
+    def _on_view_error(self, view: Ticking, error: Exception) -> None:
+        """A view failed in `tick` (the scheduler logged it and dropped it): tell its
+        viewers and free its slot."""
+        with self._lock:
+            ids = [cid for cid, v in self._views.items() if v is view]
+            for cid in ids:
+                self._views.pop(cid)
+        if not isinstance(view, SessionView):
+            return
+        view.close()
+        text = f"{type(error).__name__}: {error}. Reload the page to start a new session."
+        for client in view.audience.clients():
+            try:
+                client.add_notification("This session stopped", text, color="red")
+            except Exception:  # the client may be gone too
+                LOGGER.exception("could not tell a client its session stopped")
 
     def _tell_full(self, client: viser.ClientHandle) -> None:
         limit = self.options.max_sessions

@@ -16,8 +16,11 @@ message until `Reset`; it never leaves the session.
 
 from __future__ import annotations
 
+import copy
+import logging
 import math
 import queue
+import threading
 from collections import deque
 from concurrent.futures import Future
 from dataclasses import dataclass, field, replace
@@ -35,9 +38,9 @@ from sim.params import SimParams
 SPEED_MIN, SPEED_MAX = 0.25, 10.0
 MAX_CATCHUP_WALL_S = 0.05  # wall time worth of steps one `advance` may run
 RTF_WINDOW_S = 2.0  # wall time over which the real-time factor is measured
-LOG_MAX_ROWS = 100_000  # a console log keeps the latest rows (hours of sim time)
+LOG_MAX_ROWS = 36_000  # a console log keeps the latest rows (1 h at 10 Hz, about 23 MB)
 EVENTS_KEPT = 500
-MAX_COMMANDS_PER_TICK = 256
+MAX_PENDING = 256  # queued commands kept; a flood beyond this is dropped and logged
 FIXES_KEPT = 16  # latest USBL fixes kept for the scene
 
 
@@ -111,6 +114,9 @@ class Event:
     key: str = ""  # consecutive events with the same key replace each other
 
 
+LOGGER = logging.getLogger(__name__)
+
+
 class Session:
     def __init__(self, scenario: Scenario) -> None:
         self.speed = 1.0
@@ -118,7 +124,9 @@ class Session:
         self.n_events = 0  # events ever logged (the deque keeps the latest)
         self.n_applied = 0  # commands applied so far
         self.events: deque[Event] = deque(maxlen=EVENTS_KEPT)
-        self._queue: queue.SimpleQueue[SessionCommand] = queue.SimpleQueue()
+        self._queue: queue.Queue[SessionCommand] = queue.Queue(MAX_PENDING)
+        self._dropped = 0  # commands refused since the last boundary (guarded by _drop_lock)
+        self._drop_lock = threading.Lock()
         self._wall = 0.0  # wall time seen by `advance`, s
         self._rtf_samples: deque[tuple[float, float]] = deque()
         self.generation = 0
@@ -127,8 +135,15 @@ class Session:
     # -- called from any thread ---------------------------------------------------------
 
     def submit(self, command: SessionCommand) -> None:
-        """Queue a command for the next step boundary (thread-safe)."""
-        self._queue.put(command)
+        """Queue a command for the next step boundary (thread-safe); drop it when
+        MAX_PENDING commands already wait."""
+        try:
+            self._queue.put_nowait(command)
+        except queue.Full:
+            if isinstance(command, Snapshot):
+                command.reply.cancel()
+            with self._drop_lock:
+                self._dropped += 1
 
     # -- called from the loop thread only -----------------------------------------------
 
@@ -166,7 +181,7 @@ class Session:
         self.params = scenario.params
         self.rng = np.random.default_rng(self.params.seed)
         self.state: SimState = init_state(self.params, self.rng)
-        self.outputs: Outputs | None = None
+        self.outputs: Outputs | None = self._initial_outputs()
         self.fixes: deque[tuple[float, np.ndarray]] = deque(maxlen=FIXES_KEPT)
         self.log = Log.with_capacity(4096, LOG_MAX_ROWS)
         self.fault: str | None = None
@@ -174,6 +189,16 @@ class Session:
         self._owed = 0.0
         self._rtf_samples.clear()
         self.generation += 1
+
+    def _initial_outputs(self) -> Outputs | None:
+        """What the state at t = 0 shows, so that a paused restart is drawn at once. The step
+        runs on a copy of the rng and is not kept: the run itself is unchanged."""
+        try:
+            with np.errstate(all="ignore"):
+                _, outputs = step(self.state, None, self.params, copy.deepcopy(self.rng))
+        except Exception:  # the first real step reports the fault
+            return None
+        return outputs
 
     def _run(self, n: int) -> int:
         for k in range(n):
@@ -229,11 +254,33 @@ class Session:
         self.n_events += 1
 
     def _apply_pending(self) -> None:
-        """Apply what was queued before this boundary, at most MAX_COMMANDS_PER_TICK: a flood
-        of commands waits for later boundaries instead of starving the loop."""
-        for _ in range(min(self._queue.qsize(), MAX_COMMANDS_PER_TICK)):
-            self._apply(self._queue.get_nowait())
+        """Apply what was queued before this boundary; of consecutive resets only the last."""
+        batch: list[SessionCommand] = []
+        for _ in range(self._queue.qsize()):
+            command = self._queue.get_nowait()
+            if isinstance(command, Reset) and batch and isinstance(batch[-1], Reset):
+                command = Reset(command.scenario or batch.pop().scenario)
+            batch.append(command)
+        self._log_dropped()
+        for command in batch:
+            self._apply_safely(command)
             self.n_applied += 1
+
+    def _log_dropped(self) -> None:
+        with self._drop_lock:
+            dropped, self._dropped = self._dropped, 0
+        if dropped:
+            self._log("error", f"{dropped} commands dropped: more than {MAX_PENDING} waiting")
+
+    def _apply_safely(self, command: SessionCommand) -> None:
+        """Apply one command; one that fails is logged and skipped, not the whole batch."""
+        try:
+            self._apply(command)
+        except Exception as error:
+            LOGGER.exception("command %r failed", command)
+            if isinstance(command, Snapshot):
+                command.reply.set_exception(error)
+            self._log("error", f"{type(command).__name__} failed: {type(error).__name__}")
 
     def _apply(self, command: SessionCommand) -> None:
         if isinstance(command, SIM_COMMANDS):

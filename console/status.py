@@ -18,18 +18,22 @@ OK_GREEN, WARN_AMBER, ALARM_RED = "#2fbf71", "#ffb000", "#ff4d4f"
 
 
 def render_status(session: Session) -> str:
-    """The status block: modes, clock, real-time factor, fix age, saturation, alarms."""
+    """The status block: modes, clock, real-time factor, fix age, peak thrust, alarms. The
+    clock shows 10 ms steps while paused; peak thrust is the largest thruster demand as a
+    percentage of its limit (red above 100 %)."""
     o, g = session.outputs, session.state.guidance
     alarms = session.alarms.active
     rtf = session.rtf
     flagged = {ALARM_CELLS[a] for a in alarms if a in ALARM_CELLS}
+    if o is not None and o.saturation > 1.0:
+        flagged.add("peak thrust")
     cells = [
-        ("sim time", f"{session.state.t:.1f} s"),
+        ("sim time", f"{session.state.t:.{2 if session.paused else 1}f} s"),
         ("rt factor", "paused" if session.paused else f"{rtf:.2f}×" if math.isfinite(rtf) else "—"),
         ("speed", f"{session.speed:g}×"),
         ("range", f"{o.range:.2f} m" if o else "—"),
         ("USBL fix age", f"{o.fix_age:.1f} s" if o else "—"),
-        ("saturation", f"{100 * o.saturation:.0f} %" if o else "—"),
+        ("peak thrust", f"{100 * o.saturation:.0f} %" if o else "—"),
     ]
     return _STATUS_TEMPLATE.format(
         position=_position_name(g.position_mode.value),
@@ -44,7 +48,7 @@ ALARM_CELLS = {
     Alarm.TOO_CLOSE: "range",
     Alarm.TOO_FAR: "range",
     Alarm.CONTACT_LOST: "USBL fix age",
-    Alarm.SATURATION: "saturation",
+    Alarm.SATURATION: "peak thrust",
 }
 SEVERE = (Alarm.FAULT, Alarm.TOO_CLOSE, Alarm.CONTACT_LOST)
 

@@ -11,8 +11,8 @@ from __future__ import annotations
 import json
 import math
 import re
+import threading
 from collections.abc import Callable
-from concurrent.futures import TimeoutError as FutureTimeout
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 
@@ -35,6 +35,7 @@ STATUS_PERIOD_S = 1 / 4
 DOWNLOAD_TIMEOUT_S = 10.0
 PLOTS_WIDTH_PX = 320
 CONTROLS_WIDTH_PX = 350
+EXPORTS = threading.Semaphore(1)  # one export at a time: CSV formatting holds the GIL
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,7 @@ class SessionView:
         self.session = session
         self.audience = audience
         self.camera_follow = False
+        self.closed = False  # set on disconnect: a tick already scheduled then does nothing
         self.scene = SceneView(scene, session.submit, session.params)
         self.plots = self._add_plots(gui)
         actions = PanelActions(
@@ -112,13 +114,19 @@ class SessionView:
         panel.set_width(PLOTS_WIDTH_PX)
         return plots
 
+    def close(self) -> None:
+        self.closed = True
+
     def tick(self, now: float, wall_dt: float) -> None:
+        if self.closed:
+            return
         session = self.session
         session.advance(wall_dt)
-        if session.generation != self._generation:
+        due = self.rates.take_due(now)
+        if session.generation != self._generation:  # a restart: show t = 0 at once
             self._generation = session.generation
             self.panel.sync(session)
-        due = self.rates.take_due(now)
+            due = set(self.rates.periods)
         if session.n_applied != self._applied_seen:  # show an operator's action at once
             self._applied_seen = session.n_applied
             due |= {"scene", "slow"}
@@ -164,16 +172,19 @@ class SessionView:
 
     def download(self, kind: str, client: viser.ClientHandle | None) -> None:
         """Send the session's log (kind "csv") or metrics ("metrics") to `client`, or to
-        every viewer when None. Runs on the caller's thread, never the loop's."""
-        request = Snapshot()
-        self.session.submit(request)
-        try:
-            snapshot = request.reply.result(timeout=DOWNLOAD_TIMEOUT_S)
-        except FutureTimeout:
-            return
-        name, content = export(snapshot, kind)
-        for target in [client] if client is not None else self.audience.clients():
-            target.send_file_download(name, content, save_immediately=True)
+        every viewer when None. Runs on the caller's thread, never the loop's; one export
+        at a time (others wait), so at most one log copy and its CSV text are in memory."""
+        with EXPORTS:
+            request = Snapshot()
+            self.session.submit(request)
+            try:
+                snapshot = request.reply.result(timeout=DOWNLOAD_TIMEOUT_S)
+            except Exception:  # timed out, dropped from a full queue, or failed (logged)
+                self.notify("Download failed", "The session did not answer: try again.", "yellow")
+                return
+            name, content = export(snapshot, kind)
+            for target in [client] if client is not None else self.audience.clients():
+                target.send_file_download(name, content, save_immediately=True)
 
 
 def export(snapshot: SessionSnapshot, kind: str) -> tuple[str, bytes]:

@@ -77,6 +77,9 @@ def test_browser_drives_the_sim(browser: Browser, server: ConsoleServer) -> None
         time.sleep(1.0)  # let the plots and the scene catch up for the picture
         ARTIFACTS.mkdir(exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "console_browser.png"))
-        assert (ARTIFACTS / "console_browser.png").stat().st_size > 10_000
+        for text in ("peak thrust", "gesture stay"):
+            assert page.get_by_text(text).first.is_visible(), text
+        scene = canvas.screenshot()  # an empty or one-colour WebGL canvas compresses to a few kB
+        assert len(scene) > 40_000, f"the 3D canvas looks empty ({len(scene)} bytes of PNG)"
     finally:
         page.close()

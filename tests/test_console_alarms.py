@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from console.alarms import Alarm, AlarmMonitor, active_conditions
+from console.session import Session
+from console.status import render_status
 from sim.config import preset
 
 
@@ -35,11 +37,32 @@ def test_each_condition_follows_its_threshold() -> None:
 
 def test_monitor_raises_at_once_and_clears_after_the_hold() -> None:
     monitor = AlarmMonitor(clear_after_s=1.0)
-    raised = monitor.update(0.0, {Alarm.SATURATION: "110 %"})
-    assert [(c.alarm, c.raised) for c in raised] == [(Alarm.SATURATION, True)]
-    assert monitor.update(0.1, {Alarm.SATURATION: "120 %"}) == []  # no storm
+    raised = monitor.update(0.0, {Alarm.TOO_CLOSE: "range 1 m"})
+    assert [(c.alarm, c.raised) for c in raised] == [(Alarm.TOO_CLOSE, True)]
+    assert monitor.update(0.1, {Alarm.TOO_CLOSE: "range 0.9 m"}) == []  # no storm
     assert monitor.update(0.5, {}) == []  # flicker off: still held
-    assert monitor.active == {Alarm.SATURATION: "120 %"}
+    assert monitor.active == {Alarm.TOO_CLOSE: "range 0.9 m"}
     cleared = monitor.update(1.2, {})
-    assert [(c.alarm, c.raised, c.t) for c in cleared] == [(Alarm.SATURATION, False, 1.2)]
+    assert [(c.alarm, c.raised, c.t) for c in cleared] == [(Alarm.TOO_CLOSE, False, 1.2)]
     assert monitor.active == {}
+
+
+def test_saturation_is_raised_only_after_a_second_over_the_limit() -> None:
+    monitor = AlarmMonitor()
+    over = {Alarm.SATURATION: "130 %"}
+    assert monitor.update(2.0, over) == [] and monitor.update(2.9, over) == []  # a transient
+    assert monitor.update(3.0, {}) == []  # the spell ends: the second starts again
+    assert monitor.update(3.1, over) == [] and monitor.update(4.0, over) == []
+    raised = monitor.update(4.2, over)
+    assert [(c.alarm, c.raised, c.t) for c in raised] == [(Alarm.SATURATION, True, 4.2)]
+
+
+def test_the_start_up_transient_raises_no_alarm() -> None:
+    session = Session(preset("paper"))
+    peak = 0.0
+    for _ in range(600):  # 6 s, past the thrust peak at t = 2-3 s
+        session.advance(0.01)
+        peak = max(peak, session.outputs.saturation)
+    assert peak > 1.0  # the demand did exceed the limit
+    assert not [e for e in session.events if e.kind == "alarm"]
+    assert "peak thrust" in render_status(session)

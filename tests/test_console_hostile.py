@@ -123,3 +123,20 @@ def test_a_client_cannot_rewrite_a_shared_controls_internals() -> None:
                 assert await poll(lambda: session.params.gains.k_p == 0.4)
 
     asyncio.run(scenario())
+
+
+def test_a_client_cannot_rewrite_its_own_controls_internals() -> None:
+    """The same for a per-tab session: its GUI lives on the client's own connection."""
+
+    async def scenario() -> None:
+        with console_server() as server:
+            async with await connect(server) as client:
+                k_p = await wait_for_label(client, K_P)
+                assert await poll(lambda: len(server.sessions()) == 1)
+                session = next(iter(server.sessions().values()))
+                await client.send_gui_updates(k_p, {"update_cb": [], "removed": True})
+                await client.receive_for(0.5)
+                await client.send_gui_value(k_p, 0.4)
+                assert await poll(lambda: session.params.gains.k_p == 0.4)
+
+    asyncio.run(scenario())

@@ -7,14 +7,17 @@ from __future__ import annotations
 import json
 import math
 import threading
+import time
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
 from console_testing import VirtualClock, blow_up, offline_view, wait_until
 
+import console.view as view_module
 from console.panels import SPEEDS
 from console.scheduler import Scheduler
+from console.session import SessionCommand
 from console.view import Audience, SessionView, export
 from sim.commands import Gesture
 from sim.config import PRESETS
@@ -213,3 +216,94 @@ def test_a_fault_is_shown_and_restart_recovers(view: SessionView, clock: Virtual
     clock.run(view, 0.5)
     assert view.session.fault is None and view.session.state.t > 0.3
     assert "Simulation stopped" not in view.panel.status.content
+
+
+def test_a_restart_while_paused_shows_t0_at_once(view: SessionView, clock: VirtualClock) -> None:
+    start = view.session.outputs.eta[:3].copy()
+    view.panel.run_group.value = "Pause"
+    clock.run(view, 0.1)
+    for _ in range(30):
+        view.panel.run_group.value = "Step"
+        clock.run(view, 0.02)
+    clock.run(view, 0.3)  # a status refresh
+    assert view.session.state.k == 30 and "0.30 s" in view.panel.status.content  # 10 ms shown
+    view.panel.run_group.value = "Restart"
+    clock.run(view, 0.02)  # one tick past the restart: no step, no periodic redraw due
+    session = view.session
+    assert session.paused and session.state.k == 0 and session.outputs.t == 0.0
+    assert "0.00 s" in view.panel.status.content
+    np.testing.assert_allclose(view.scene.auv.position, start)
+    assert session.log.n == 0  # the preview of t = 0 is not a step
+
+
+def test_the_latest_of_concurrent_slider_moves_wins(view: SessionView, clock: VirtualClock) -> None:
+    """viser runs callbacks on a thread pool: a callback preempted between reading the
+    value and submitting it must not submit an older value after a newer one."""
+    handle = slider(view, "gains.k_p")
+    submit = view.panel.actions.submit
+    read = threading.Event()
+
+    def slow_submit(command: SessionCommand) -> None:
+        if threading.current_thread().name == "first":  # preempted after reading 0.3
+            read.set()
+            time.sleep(0.05)
+        submit(command)
+
+    view.panel.actions.submit = slow_submit
+    first = threading.Thread(target=lambda: setattr(handle, "value", 0.3), name="first")
+    second = threading.Thread(target=lambda: setattr(handle, "value", 0.6))
+    first.start()
+    assert read.wait(5.0)
+    second.start()
+    for thread in (first, second):
+        thread.join()
+    clock.run(view, 0.05)
+    assert handle.value == 0.6 and view.session.params.gains.k_p == 0.6
+
+
+def test_a_change_during_a_sync_on_another_thread_is_kept(
+    view: SessionView, clock: VirtualClock
+) -> None:
+    handle = slider(view, "gains.k_p")
+    view.panel._writing.active = True  # the loop thread is putting values back...
+    thread = threading.Thread(target=lambda: setattr(handle, "value", 0.8))
+    thread.start()  # ...while an operator moves k_p
+    thread.join()
+    view.panel._writing.active = False
+    clock.run(view, 0.05)
+    assert view.session.params.gains.k_p == 0.8
+
+
+def test_a_closed_view_no_longer_ticks(view: SessionView, clock: VirtualClock) -> None:
+    clock.run(view, 0.1)
+    view.close()
+    k = view.session.state.k
+    clock.run(view, 0.1)
+    assert view.session.state.k == k
+
+
+def test_one_export_runs_at_a_time(view: SessionView, monkeypatch: pytest.MonkeyPatch) -> None:
+    running: list[int] = []
+    peak: list[int] = []
+
+    def slow_export(snapshot: object, kind: str) -> tuple[str, bytes]:
+        running.append(1)
+        peak.append(len(running))
+        time.sleep(0.05)
+        running.pop()
+        return "run.csv", b""
+
+    monkeypatch.setattr(view_module, "export", slow_export)
+    view.audience = Audience(list, view.audience.atomic)
+    scheduler = Scheduler()
+    scheduler.add(view)
+    scheduler.start()
+    try:
+        threads = [threading.Thread(target=view.download, args=("csv", None)) for _ in range(4)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(timeout=30)
+    finally:
+        scheduler.stop()
+    assert peak == [1, 1, 1, 1]

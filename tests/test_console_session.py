@@ -26,8 +26,10 @@ from console.session import (
 )
 from sim import commands as cmd
 from sim.config import preset
-from sim.log import COLUMNS
+from sim.log import COLUMNS, POSITION_MODES
 from sim.params import HeadingMode, PositionMode
+
+STAY = cmd.Gesture.STAY
 
 
 @pytest.fixture
@@ -77,8 +79,11 @@ def test_commands_from_other_threads_apply_between_steps(session: Session) -> No
     session.advance(0.0)
     assert session.state.k == 200
     assert session.fault is None
-    modes = session.log.column("position_mode")
-    assert len(modes) == 20 and set(modes) <= {0.0, 1.0}
+    assert session.log.n == 20
+    for gesture, mode in ((cmd.Gesture.FOLLOW_ME, PositionMode.FOLLOW), (STAY, PositionMode.HOLD)):
+        session.submit(cmd.DiverGesture(gesture))
+        assert run(session, 0.1) == 10  # one more log row
+        assert session.log.column("position_mode")[-1] == POSITION_MODES.index(mode)
 
 
 def test_advance_pays_wall_time_with_whole_steps(session: Session) -> None:
@@ -219,3 +224,41 @@ class _Advancer:
 
     def tick(self, now: float, wall_dt: float) -> None:
         self.session.advance(wall_dt)
+
+
+def test_a_failing_command_is_logged_and_the_rest_of_the_batch_applies(
+    session: Session, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def broken(*args: object) -> None:
+        raise RuntimeError("injected")
+
+    monkeypatch.setattr(session_module, "apply_command", broken)
+    session.submit(cmd.DiverGesture(cmd.Gesture.STAY))
+    session.submit(SetSpeed(2.0))
+    session.advance(0.0)
+    assert session.speed == 2.0
+    assert any("DiverGesture failed" in e.text for e in session.events if e.kind == "error")
+
+
+def test_a_flood_of_commands_is_bounded_and_consecutive_resets_coalesce(
+    session: Session,
+) -> None:
+    run(session, 0.2)
+    generation = session.generation
+    for _ in range(session_module.MAX_PENDING + 10):
+        session.submit(Reset())
+    session.advance(0.0)
+    assert session.generation == generation + 1  # one reset, not 256
+    assert any("10 commands dropped" in e.text for e in session.events if e.kind == "error")
+    request = Snapshot()
+    session.submit(request)  # the queue has room again
+    session.advance(0.0)
+    assert request.reply.result(timeout=1.0).log.n == 0
+
+
+def test_coalesced_resets_keep_the_scenario_asked_for(session: Session) -> None:
+    session.submit(Reset(preset("strong_current")))
+    session.submit(Reset())  # "restart with the current settings": those of strong_current
+    session.advance(0.0)
+    assert session.scenario.name == "strong_current"
+    assert session.params.current.v_n == (0.0, 0.35, 0.0)

@@ -4,6 +4,7 @@ disconnect, capped; and one shared session with --shared."""
 from __future__ import annotations
 
 import asyncio
+import time
 
 from console_testing import (
     blow_up,
@@ -123,3 +124,35 @@ def test_a_fault_in_one_session_leaves_the_others_and_the_server_running() -> No
                 await b.close()
 
     asyncio.run(scenario())
+
+
+def test_a_view_that_fails_tells_its_client_and_frees_its_slot() -> None:
+    async def scenario() -> None:
+        with console_server(max_sessions=1) as server:
+            async with await connect(server) as client:
+                assert await poll(lambda: len(server.sessions()) == 1)
+                view = next(iter(server._views.values()))
+                assert view is not None
+
+                def broken(now: float, wall_dt: float) -> None:
+                    raise RuntimeError("injected")
+
+                view.tick = broken  # type: ignore[method-assign]
+                told = await wait_for_notification(client, "This session stopped")
+                assert told and "RuntimeError: injected" in told
+                assert server.sessions() == {} and len(server.scheduler) == 0
+                async with await connect(server) as again:  # the slot is free
+                    assert await wait_for_label(again, K_P)
+
+    asyncio.run(scenario())
+
+
+async def wait_for_notification(client, title: str, timeout_s: float = 30.0) -> str:
+    """The body of the first notification with this title ("" if none came in time)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for message in await client.receive_one(0.2):
+            props = message.get("props", {})
+            if message.get("type") == "NotificationShowMessage" and props["title"] == title:
+                return str(props["body"])
+    return ""
