@@ -98,6 +98,12 @@ async def poll(predicate: Callable[[], bool], timeout_s: float = TIMEOUT_S) -> b
     return True
 
 
+async def only_session(server: ConsoleServer) -> tuple[int, Session]:
+    """(client id, session) once the server runs exactly one session."""
+    assert await poll(lambda: len(server.sessions()) == 1)
+    return next(iter(server.sessions().items()))
+
+
 def blow_up(session: Session) -> bool:
     """Make the vehicle state explode so that the next step faults; True once it has.
     (Racing the loop thread, one write may be overwritten: poll it until it sticks.)"""

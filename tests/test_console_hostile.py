@@ -7,7 +7,7 @@ import asyncio
 import math
 
 import numpy as np
-from console_testing import connect, console_server, poll, wait_for_label
+from console_testing import connect, console_server, only_session, poll, wait_for_label
 
 from console.scene import HANDLE_ABOVE_M
 from console.tuning import AREA_HALF_WIDTH_M, SEABED_DEPTH_M
@@ -20,8 +20,7 @@ def test_bad_gui_values_are_clamped_or_ignored() -> None:
         with console_server() as server:
             async with await connect(server) as client:
                 k_p = await wait_for_label(client, K_P)
-                assert await poll(lambda: len(server.sessions()) == 1)
-                session = next(iter(server.sessions().values()))
+                _, session = await only_session(server)
                 await client.send_gui_value(k_p, 1e9)
                 assert await poll(lambda: session.params.gains.k_p == 5.0)
                 assert await client.wait_for(lambda c: c.gui[k_p].value == 5.0, 30)  # shown back
@@ -45,8 +44,7 @@ def test_dragged_positions_are_clamped_to_the_work_area() -> None:
     async def scenario() -> None:
         with console_server() as server:
             async with await connect(server) as client:
-                assert await poll(lambda: len(server.sessions()) == 1)
-                client_id, session = next(iter(server.sessions().items()))
+                client_id, session = await only_session(server)
 
                 async def drag(name: str, position: object) -> None:
                     await client.send(
@@ -79,8 +77,7 @@ def test_share_requests_are_refused_and_garbage_only_drops_that_connection() -> 
     async def scenario() -> None:
         with console_server() as server:
             async with await connect(server) as good:
-                assert await poll(lambda: len(server.sessions()) == 1)
-                session = next(iter(server.sessions().values()))
+                _, session = await only_session(server)
                 bad = await connect(server)
                 await bad.send({"type": "ShareUrlRequest"})
                 assert await poll(lambda: server.share_requests_refused == 1)
@@ -132,8 +129,7 @@ def test_a_client_cannot_rewrite_its_own_controls_internals() -> None:
         with console_server() as server:
             async with await connect(server) as client:
                 k_p = await wait_for_label(client, K_P)
-                assert await poll(lambda: len(server.sessions()) == 1)
-                session = next(iter(server.sessions().values()))
+                _, session = await only_session(server)
                 await client.send_gui_updates(k_p, {"update_cb": [], "removed": True})
                 await client.receive_for(0.5)
                 await client.send_gui_value(k_p, 0.4)
