@@ -86,12 +86,16 @@ def check_bindable(host: str) -> None:
         raise StartupError(f"cannot bind --host {host!r}: {error}") from None
 
 
-def wait_for_stop() -> None:
+def stop_on_signals() -> threading.Event:
+    """An event set by Ctrl-C or SIGTERM, armed before the server starts.
+
+    Armed first so that a signal arriving while viser starts up (a health check
+    can already pass by then) still gives a clean stop rather than the default kill.
+    """
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    while not stop.wait(0.5):
-        pass
+    return stop
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -102,12 +106,14 @@ def main(argv: list[str] | None = None) -> int:
     except StartupError as error:
         print(f"auv-console: error: {error}", file=sys.stderr)
         return 2
+    stop = stop_on_signals()
     options = ConsoleOptions(scenario, args.host, args.port, args.shared, args.max_sessions)
     server = ConsoleServer(options)
     mode = "one shared session" if args.shared else f"up to {args.max_sessions} sessions"
     print(f"auv-console: serving {server.url} ({mode}, scenario {scenario.name})", flush=True)
     try:
-        wait_for_stop()
+        while not stop.wait(0.5):
+            pass
     finally:
         server.stop()
     print("auv-console: stopped", flush=True)

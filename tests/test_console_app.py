@@ -86,3 +86,26 @@ def test_serves_the_printed_url_and_stops_cleanly(stop_signal: signal.Signals) -
         finally:
             if process.poll() is None:
                 process.kill()
+
+
+def test_a_sigterm_as_soon_as_the_port_answers_still_stops_cleanly() -> None:
+    """A health check can pass while viser is still starting; SIGTERM then must not kill."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    process = subprocess.Popen(
+        [sys.executable, "-m", "console.app", "--port", str(port)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        while process.poll() is None:
+            with socket.socket() as client:
+                if client.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=TIMEOUT_S) == 0
+    finally:
+        if process.poll() is None:
+            process.kill()
