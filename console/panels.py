@@ -52,6 +52,9 @@ from sim.params import SimParams
 
 SPEEDS = {"¼": 0.25, "½": 0.5, "1": 1.0, "2": 2.0, "5": 5.0, "10": 10.0}
 RUN_ACTIONS = ("Run", "Pause", "Step", "Restart")
+# What the camera keeps at the centre of the view (the first is the default); the operator
+# still orbits and zooms around it. The diver moves smoothly, so the view does too.
+CAMERA_TARGETS = ("Follow diver", "Follow AUV", "Free")
 
 
 @dataclass(frozen=True)
@@ -100,7 +103,7 @@ class PanelActions:
     submit: Callable[[SessionCommand], None]
     params: Callable[[], SimParams]  # the session's current params (read only)
     download: Callable[[str, viser.ClientHandle | None], None]  # "csv" or "metrics"
-    set_camera_follow: Callable[[bool], None]
+    set_camera_target: Callable[[str], None]  # one of CAMERA_TARGETS
     set_handles_visible: Callable[[bool], None]
 
 
@@ -160,8 +163,10 @@ class ControlPanel:
         with self.gui.add_folder("Diver swimming"):
             self._add_vector("diver_v", DIVER_SWIM, params.diver.v0_n, self._on_diver_swim)
         with self.gui.add_folder("View"):
-            follow = self.gui.add_checkbox("Camera follows AUV", False)
-            self._on_update(follow, lambda: self.actions.set_camera_follow(follow.value is True))
+            self._camera_target = CAMERA_TARGETS[0]
+            camera = self.gui.add_dropdown("Camera", CAMERA_TARGETS)
+            self._on_update(camera, lambda: self._on_camera(camera))
+            self.camera_choice = camera
             handles = self.gui.add_checkbox("Drag handles (diver, site)", True)
             self._on_update(
                 handles, lambda: self.actions.set_handles_visible(handles.value is True)
@@ -169,6 +174,13 @@ class ControlPanel:
             self.gui.add_html(render_legend())
         with self.gui.add_folder("Event log"):
             self.events = self.gui.add_html("")
+
+    def _on_camera(self, handle: viser.GuiInputHandle) -> None:
+        if handle.value in CAMERA_TARGETS:
+            self._camera_target = handle.value
+            self.actions.set_camera_target(handle.value)
+        else:
+            self._put_back(handle, self._camera_target)
 
     def _gesture_callback(self, gesture: Gesture) -> Callable[[], None]:
         return lambda: self.actions.submit(cmd.DiverGesture(gesture))

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from console.panels import ControlPanel, PanelActions
+from console.panels import CAMERA_TARGETS, ControlPanel, PanelActions
 from console.plots import TelemetryPlots
 from console.scene import SceneView
 from console.session import Session, SessionSnapshot, Snapshot
@@ -76,7 +76,7 @@ class SessionView:
     ) -> None:
         self.session = session
         self.audience = audience
-        self.camera_follow = False
+        self.camera_target = CAMERA_TARGETS[0]
         self.closed = False  # set on disconnect: a tick already scheduled then does nothing
         self.scene = SceneView(scene, session.submit, session.params)
         self.plots = self._add_plots(gui)
@@ -84,7 +84,7 @@ class SessionView:
             submit=session.submit,
             params=lambda: session.params,
             download=self.download,
-            set_camera_follow=self._set_camera_follow,
+            set_camera_target=self._set_camera_target,
             set_handles_visible=self.scene.show_handles,
         )
         self.panel = ControlPanel(gui, actions, session.scenario)
@@ -138,7 +138,9 @@ class SessionView:
         session = self.session
         if "scene" in due:
             self.scene.update_fast(o)
-            if self.camera_follow:
+            if self.camera_target == "Follow diver":
+                self._follow(o.diver_p)
+            elif self.camera_target == "Follow AUV":
                 self._follow(o.eta[:3])
         if "slow" in due:
             self.scene.update_slow(o)
@@ -150,8 +152,8 @@ class SessionView:
             self.panel.refresh(session)
             self._notify_alarms()
 
-    def _set_camera_follow(self, on: bool) -> None:
-        self.camera_follow = on
+    def _set_camera_target(self, target: str) -> None:
+        self.camera_target = target
 
     def _follow(self, p: np.ndarray) -> None:
         for client in self.audience.clients():
@@ -203,7 +205,15 @@ def export(snapshot: SessionSnapshot, kind: str) -> tuple[str, bytes]:
 
 
 def initial_camera(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """(position, look_at): the diver and the AUV seen from above, south-east."""
+    """(position, look_at): centred on the diver (what the default camera follows), from
+    above and to the side of the diver-AUV line, far enough back to see the AUV too."""
     p = scenario.params
-    look_at = 0.7 * np.array(p.diver.p0_n) + 0.3 * np.array(p.initial.eta0[:3])
-    return look_at + np.array([-9.0, 7.5, -5.5]), look_at
+    diver = np.array(p.diver.p0_n, float)
+    to_auv = np.array(p.initial.eta0[:3], float) - diver
+    distance = float(np.clip(1.1 * np.linalg.norm(to_auv), 14.0, 40.0))
+    along = to_auv / max(float(np.linalg.norm(to_auv)), 1e-9)
+    side = np.array([-to_auv[1], to_auv[0], 0.0])
+    side = side / np.linalg.norm(side) if np.linalg.norm(side) > 1e-6 else np.array([0, 1.0, 0])
+    up = np.array([0.0, 0.0, -1.0])  # NED: up is -z
+    offset = side - 0.6 * along + 0.6 * up
+    return diver + distance * offset / np.linalg.norm(offset), diver

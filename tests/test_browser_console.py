@@ -83,3 +83,24 @@ def test_browser_drives_the_sim(browser: Browser, server: ConsoleServer) -> None
         assert len(scene) > 40_000, f"the 3D canvas looks empty ({len(scene)} bytes of PNG)"
     finally:
         page.close()
+
+
+def test_the_camera_follows_the_diver_then_the_auv(browser: Browser, server: ConsoleServer) -> None:
+    """The browser's own camera (as it reports it back) is kept centred on the chosen target."""
+    page = open_viser_page(browser, server.url, ready_text="Diver gestures", timeout_s=60)
+    try:
+        session = the_session(server)
+        page.get_by_role("button", name="5", exact=True).click()
+        (client,) = server.viser.get_clients().values()
+
+        def centred_on(target: np.ndarray) -> bool:
+            return bool(np.linalg.norm(client.camera.look_at - target) < 0.3)
+
+        assert wait_until(lambda: session.state.t > 10.0)
+        assert wait_until(lambda: centred_on(session.outputs.diver_p))
+        page.get_by_role("combobox", name="Camera").click()
+        page.get_by_role("option", name="Follow AUV").click()
+        assert wait_until(lambda: centred_on(session.outputs.eta[:3]))
+        assert not centred_on(session.outputs.diver_p)
+    finally:
+        page.close()

@@ -128,8 +128,11 @@ def test_unknown_choices_are_put_back(view: SessionView, clock: VirtualClock) ->
     model.value = "sonar-from-the-future"
     view.panel.speed_group.value = "1000"
     view.panel.run_group.value = "Explode"
+    view.panel.camera_choice.value = "Follow AUV"
+    view.panel.camera_choice.value = "Orbit the moon"
     clock.run(view, 0.1)
     assert model.value == "paper" and view.session.params.sensors.usbl_model is UsblModel.PAPER
+    assert view.camera_target == view.panel.camera_choice.value == "Follow AUV"
     assert view.session.speed == 1.0 and not view.session.paused
 
 
@@ -174,6 +177,7 @@ def test_downloads_carry_the_log_and_the_metrics() -> None:
                 received[name] = content
 
         view.audience = Audience(lambda: [Viewer()], view.audience.atomic)  # type: ignore[list-item]
+        view.camera_target = "Free"  # this stand-in viewer has no camera to move
         scheduler = Scheduler()
         scheduler.add(view)
         scheduler.start()
