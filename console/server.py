@@ -2,7 +2,8 @@
 presenter), the session cap, the theme, and the share tunnel turned off.
 
 Per-tab sessions are built on `on_client_connect` with the client's own scene and GUI and
-freed on `on_client_disconnect`; a reload is a new client and gets a new session. With
+freed on `on_client_disconnect`; a reload is a new client and gets a new session. Past the
+cap a newcomer waits in line, is told so, and gets a session as soon as one frees. With
 `shared`, one session draws on the server's scene and GUI, which every viewer sees and
 controls.
 """
@@ -74,6 +75,8 @@ class ConsoleServer:
         self.scheduler = Scheduler(on_error=self._on_view_error)
         self._lock = threading.Lock()
         self._views: dict[int, SessionView | None] = {}  # None while being built
+        # Turned-away clients in arrival order, with the notices that told them so.
+        self._waiting: dict[int, tuple[viser.ClientHandle, list[Any]]] = {}
         self.shared_view: SessionView | None = None
         if options.shared:
             audience = Audience(self._all_clients, self.viser.atomic)
@@ -140,12 +143,16 @@ class ConsoleServer:
         if self.options.shared:
             return
         with self._lock:
-            full = len(self._views) >= self.options.max_sessions
-            if not full:
+            admitted = len(self._views) < self.options.max_sessions
+            if admitted:
                 self._views[client.client_id] = None
-        if full:
-            self._tell_full(client)
-            return
+            else:  # told under the lock, so that an admission cannot overtake the notices
+                self._waiting[client.client_id] = (client, self._tell_full(client))
+        if admitted:
+            self._start_session(client)
+
+    def _start_session(self, client: viser.ClientHandle) -> None:
+        """Build the session of a client whose slot is reserved (a None entry)."""
         try:
             view = self._build(client.scene, client.gui, Audience(lambda: [client], client.atomic))
         except Exception:
@@ -160,10 +167,25 @@ class ConsoleServer:
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
+            self._waiting.pop(client.client_id, None)
             view = self._views.pop(client.client_id, None)
             if view is not None:
                 view.close()
                 self.scheduler.remove(view)
+        self._admit_waiting()
+
+    def _admit_waiting(self) -> None:
+        """Give freed slots to the clients waiting longest."""
+        while True:
+            with self._lock:
+                if not self._waiting or len(self._views) >= self.options.max_sessions:
+                    return
+                client_id = next(iter(self._waiting))
+                client, notices = self._waiting.pop(client_id)
+                self._views[client_id] = None
+            for notice in notices:
+                notice.remove()
+            self._start_session(client)
 
     def _on_view_error(self, view: Ticking, error: Exception) -> None:
         """A view failed in `tick` (the scheduler logged it and dropped it): tell its
@@ -172,6 +194,7 @@ class ConsoleServer:
             ids = [cid for cid, v in self._views.items() if v is view]
             for cid in ids:
                 self._views.pop(cid)
+        self._admit_waiting()
         if not isinstance(view, SessionView):
             return
         view.close()
@@ -182,11 +205,16 @@ class ConsoleServer:
             except Exception:  # the client may be gone too
                 LOGGER.exception("could not tell a client its session stopped")
 
-    def _tell_full(self, client: viser.ClientHandle) -> None:
+    def _tell_full(self, client: viser.ClientHandle) -> list[Any]:
+        """Tell a turned-away client it waits in line; return the notices to remove."""
         limit = self.options.max_sessions
         text = (
-            f"All {limit} simulation sessions of this console are in use. Close another "
-            "tab, or reload this page later to get your own session."
+            f"All {limit} simulation sessions of this console are in use. Keep this tab "
+            "open: your own session starts here as soon as one frees."
         )
-        client.gui.add_markdown(f"### The console is full\n\n{text}")
-        client.add_notification("The console is full", text, color="yellow")
+        return [
+            client.gui.add_markdown(f"### The console is full\n\n{text}"),
+            client.add_notification(
+                "The console is full", text, color="yellow", with_close_button=True
+            ),
+        ]

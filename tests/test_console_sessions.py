@@ -60,21 +60,25 @@ def test_disconnect_frees_the_session() -> None:
     asyncio.run(scenario())
 
 
-def test_the_cap_is_enforced_and_a_freed_slot_is_reused() -> None:
+def test_the_cap_is_enforced_and_a_freed_slot_goes_to_the_one_waiting_longest() -> None:
     async def scenario() -> None:
         with console_server(max_sessions=2) as server:
             a, b = await connect(server), await connect(server)
             assert await poll(lambda: len(server.sessions()) == 2)
             c = await connect(server)
-            told = await c.wait_for(lambda cl: _full_message(cl), timeout=30)
-            assert told, "the newcomer was not told the console is full"
-            assert len(server.sessions()) == 2 and len(server.scheduler) == 2
-            await a.close()
-            assert await poll(lambda: len(server.sessions()) == 1)
+            assert await c.wait_for(_full_message, timeout=30), "the newcomer was not told"
             d = await connect(server)
-            assert await poll(lambda: len(server.sessions()) == 2)
-            for client in (b, c, d):
-                await client.close()
+            assert await d.wait_for(_full_message, timeout=30)
+            assert len(server.sessions()) == 2 and len(server.scheduler) == 2
+            await a.close()  # c waited longest: its tab gets the slot, no reload
+            assert await c.wait_for(lambda cl: not _full_message(cl), timeout=30)
+            assert await c.wait_for(sees_the_auv_move, timeout=30)
+            assert len(server.sessions()) == 2 and _full_message(d)
+            await d.close()  # a waiting client leaving frees nothing and breaks nothing
+            await b.close()
+            assert await poll(lambda: len(server.sessions()) == 1)
+            await c.close()
+            assert await poll(lambda: len(server.sessions()) == 0)
 
     asyncio.run(scenario())
 
