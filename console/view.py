@@ -33,6 +33,7 @@ HISTORY_PERIOD_S = 1 / 2
 PLOT_PERIOD_S = 1 / 6
 STATUS_PERIOD_S = 1 / 4
 DOWNLOAD_TIMEOUT_S = 10.0
+FOLLOW_DEAD_BAND_M = 0.05  # a followed camera lags its target by at most this
 PLOTS_WIDTH_PX = 320
 CONTROLS_WIDTH_PX = 350
 EXPORTS = threading.Semaphore(1)  # one export at a time: CSV formatting holds the GIL
@@ -156,9 +157,15 @@ class SessionView:
         self.camera_target = target
 
     def _follow(self, p: np.ndarray) -> None:
+        """Re-centre each viewer's camera on `p` once it is off by more than a dead band: a
+        camera move costs the server about as much as the rest of a scene frame, and the
+        browser answers each with a camera report, so the diver (0.1-0.3 m/s) needs it a
+        few times a second rather than at the full scene rate."""
         for client in self.audience.clients():
-            camera = client.camera  # moving the position moves the look-at point with it
-            camera.position = camera.position + (p - camera.look_at)
+            camera = client.camera
+            offset = p - camera.look_at
+            if offset @ offset > FOLLOW_DEAD_BAND_M**2:
+                camera.position = camera.position + offset  # moves the look-at point with it
 
     def _notify_alarms(self) -> None:
         new = self.session.n_events - self._events_seen
