@@ -11,6 +11,7 @@ import pytest
 from sim import commands as cmd
 from sim.config import preset, with_changes
 from sim.loop import init_state, step
+from sim.metrics import metrics
 from sim.params import HeadingMode, PositionMode
 from sim.runner import run
 from sim.sensors import UsblEvent
@@ -200,3 +201,16 @@ def test_paper_scenario_reproduces_section_vi():
         bearing = np.arctan2(params.site[1] - log.column("y"), params.site[0] - log.column("x"))
         heading_error = np.abs((log.column("psi") - bearing + np.pi) % (2 * np.pi) - np.pi)
         assert np.degrees(heading_error[t > 60].max()) < 5.0
+
+
+def test_with_a_sharper_diver_fix_the_range_stays_within_the_papers_half_metre():
+    """The controller meets the paper's 4 +- 0.5 m at all times once the diver estimate is
+    good: the same scenario with the realistic USBL (about 0.1 m at 4 m) instead of the
+    paper's 0.4 m i.i.d. fixes. Our figures: max 0.25 m, RMS 0.04 - 0.05 m."""
+    base = preset("realistic_usbl").params
+    for seed in range(3):
+        params = with_changes(base, {"seed": seed})
+        figures = metrics(run(params), params)
+        assert figures["convergence_time_s"] < 45.0
+        assert figures["range_max_abs_error_m"] < 0.5
+        assert figures["range_rmse_m"] < 0.1
