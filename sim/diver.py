@@ -1,7 +1,9 @@
 """True diver motion: the paper's constant velocity, a wandering swimmer, or scripted legs.
 
 Diver state: p_n (3,) m and v_n (3,) m/s in {N}; `a_n` (3,) m/s^2 is the wandering
-swimmer's correlated acceleration.
+swimmer's correlated acceleration. Whatever the motion, the diver's depth stays in
+[depth_min, depth_max]: at a bound the vertical velocity stops (a diver does not swim
+through the seabed or out of the water).
 """
 
 from __future__ import annotations
@@ -38,14 +40,23 @@ def scripted_velocity(dp: DiverParams, t: float) -> np.ndarray | None:
 def step_diver(
     dp: DiverParams, s: DiverState, t: float, dt: float, rng: np.random.Generator
 ) -> DiverState:
-    """Advance the diver by dt (exact for constant velocity)."""
+    """Advance the diver by dt (exact for constant velocity within the depth bounds)."""
     if dp.motion is DiverMotion.WANDER:
         return _wander(dp, s, dt, rng)
     v = s.v_n
     if dp.motion is DiverMotion.SCRIPTED:
         scripted = scripted_velocity(dp, t)
         v = s.v_n if scripted is None else scripted
-    return DiverState(s.p_n + v * dt, v, s.a_n)
+    p = s.p_n + v * dt
+    if not dp.depth_min <= p[2] <= dp.depth_max:
+        p[2] = clamp_depth(dp, p[2])
+        v = v.copy()
+        v[2] = 0.0
+    return DiverState(p, v, s.a_n)
+
+
+def clamp_depth(dp: DiverParams, depth: float) -> float:
+    return min(max(depth, dp.depth_min), dp.depth_max)
 
 
 def _wander(dp: DiverParams, s: DiverState, dt: float, rng: np.random.Generator) -> DiverState:
@@ -61,6 +72,6 @@ def _wander(dp: DiverParams, s: DiverState, dt: float, rng: np.random.Generator)
         v *= dp.speed_max / speed
     p = s.p_n + v * dt
     if not dp.depth_min <= p[2] <= dp.depth_max:
-        p[2] = min(max(p[2], dp.depth_min), dp.depth_max)
+        p[2] = clamp_depth(dp, p[2])
         v[2], a[2] = 0.0, -a[2]
     return DiverState(p, v, a)

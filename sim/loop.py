@@ -31,7 +31,7 @@ from sim.control import (
     outer_loop,
     path_lyapunov,
 )
-from sim.diver import DiverState, step_diver
+from sim.diver import DiverState, clamp_depth, step_diver
 from sim.frames import euler_zyx, quat_to_rot, rot_to_quat, rot_z, rot_zyx
 from sim.guidance import (
     GuidanceState,
@@ -218,8 +218,9 @@ def apply_command(state: SimState, command: cmd.Command, params: SimParams) -> S
         )
         return replace(state, guidance=g)
     if isinstance(command, cmd.MoveDiver):
-        diver = replace(state.diver, p_n=np.array(command.p_n, float))
-        return replace(state, diver=diver)
+        p_n = np.array(command.p_n, float)
+        p_n[2] = clamp_depth(params.diver, p_n[2])
+        return replace(state, diver=replace(state.diver, p_n=p_n))
     if isinstance(command, cmd.SetDiverVelocity):
         diver = replace(state.diver, v_n=np.array(command.v_n, float), a_n=np.zeros(3))
         return replace(state, diver=diver)

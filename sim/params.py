@@ -319,6 +319,11 @@ class DiverParams:
     def __post_init__(self):
         if self.depth_min > self.depth_max:
             raise ValueError(f"depth_min ({self.depth_min}) exceeds depth_max ({self.depth_max})")
+        if not self.depth_min <= self.p0_n[2] <= self.depth_max:
+            raise ValueError(
+                f"the diver's start depth p0_n[2] = {self.p0_n[2]} m is outside "
+                f"depth_min..depth_max = {self.depth_min}..{self.depth_max} m"
+            )
 
 
 @_params

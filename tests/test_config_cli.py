@@ -42,6 +42,12 @@ def test_bad_values_are_named_with_value_and_rule():
     assert len(error.value.problems) == 5
 
 
+def test_a_diver_starting_outside_its_depth_range_is_rejected():
+    with pytest.raises(ConfigError) as error:
+        validate({"diver": {"p0_n": [5, 5, 60], "depth_max": 40}})
+    assert "p0_n[2] = 60" in str(error.value) and "2.0..40" in str(error.value)
+
+
 def test_non_finite_and_out_of_range_changes_leave_params_untouched():
     p = preset("paper").params
     for change in ({"gains.k_p": float("nan")}, {"guidance.r_safe": 1e9}, {"gains.nope": 1}):

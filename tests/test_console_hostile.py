@@ -58,7 +58,8 @@ def test_dragged_positions_are_clamped_to_the_work_area() -> None:
                     )
 
                 await drag("/handles/diver", (1e9, -1e9, 1e9))
-                limit = (AREA_HALF_WIDTH_M, -AREA_HALF_WIDTH_M, SEABED_DEPTH_M)
+                deepest = min(SEABED_DEPTH_M, session.params.diver.depth_max)  # the diver's own
+                limit = (AREA_HALF_WIDTH_M, -AREA_HALF_WIDTH_M, deepest)
                 assert await poll(lambda: abs(session.state.diver.p_n[1] + limit[0]) < 1.0)
                 np.testing.assert_allclose(session.state.diver.p_n, limit, atol=1.0)
                 await drag("/handles/site", (-1e12, 20.0, -50.0))

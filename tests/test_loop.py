@@ -122,6 +122,24 @@ def test_moved_and_swimming_diver_is_found_again():
     assert abs(out.range - 4.0) < 1.0
 
 
+def test_the_diver_never_leaves_its_depth_range():
+    """Whatever the motion or a drag asks, the diver stays within [depth_min, depth_max]
+    (seabed and surface): at a bound the vertical velocity stops."""
+    for motion in ("constant", "scripted", "wander"):
+        changes = {"diver.motion": motion, "diver.legs": ((5.0, (0.0, 0.0, 0.5)),)}
+        loop = Loop(with_changes(PAPER, changes))
+        loop.run_for(1.0, cmd.SetDiverVelocity((0.0, 0.0, 0.5)))
+        out = loop.run_for(60.0)  # 0.5 m/s down from 20 m would be 50 m deep
+        depths = np.array([o.diver_p[2] for o in loop.outputs])
+        assert depths.max() <= PAPER.diver.depth_max, motion
+        if motion != "wander":  # the wandering swimmer may turn back before the seabed
+            assert depths.max() == PAPER.diver.depth_max and out.diver_v[2] == 0.0, motion
+    out = loop.run_for(0.01, cmd.MoveDiver((0.0, 0.0, 500.0)))
+    assert out.diver_p[2] == pytest.approx(PAPER.diver.depth_max)
+    out = loop.run_for(0.01, cmd.MoveDiver((0.0, 0.0, -3.0)))
+    assert out.diver_p[2] == pytest.approx(PAPER.diver.depth_min)
+
+
 def test_a_numerical_fault_stops_the_loop_without_raising():
     loop = Loop()
     loop.run_for(1.0)
