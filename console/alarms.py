@@ -60,10 +60,10 @@ def active_conditions(o: Readings | None, params: SimParams, fault: str | None) 
         active[Alarm.CONTACT_LOST] = f"no USBL fix for {o.fix_age:.1f} s"
     too_close = g.r_safe - g.alarm_close_margin
     if o.range < too_close:
-        active[Alarm.TOO_CLOSE] = f"range {o.range:.1f} m < {too_close:.1f} m"
+        active[Alarm.TOO_CLOSE] = f"range {o.range:.2f} m < {too_close:.2f} m"
     too_far = g.r_safe + g.alarm_far_m
     if o.range > too_far:
-        active[Alarm.TOO_FAR] = f"range {o.range:.1f} m > {too_far:.1f} m"
+        active[Alarm.TOO_FAR] = f"range {o.range:.2f} m > {too_far:.2f} m"
     if o.saturation > 1.0:
         active[Alarm.SATURATION] = f"thrust demand {100 * o.saturation:.0f} % of the limit"
     return active

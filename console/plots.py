@@ -104,12 +104,17 @@ PLOTS: tuple[PlotSpec, ...] = (
 COLUMNS = ("t", *sorted({name for spec in PLOTS for name in spec.columns}))
 
 
-def _options(spec: PlotSpec) -> dict:
-    axis = uplot.Axis(
+def _axis(space_px: int) -> uplot.Axis:
+    """An axis with a tick at least every `space_px` pixels (small plots need them dense)."""
+    return uplot.Axis(
         stroke="#9aa7b0",
+        space=space_px,
         grid=uplot.Axis_Grid(stroke="rgba(255,255,255,0.08)"),
         ticks=uplot.Axis_Ticks(stroke="rgba(255,255,255,0.15)"),
     )
+
+
+def _options(spec: PlotSpec) -> dict:
     series = (
         uplot.Series(label="t − now [s]"),
         *(
@@ -127,7 +132,8 @@ def _options(spec: PlotSpec) -> dict:
             "x": uplot.Scale(time=False, auto=False, range=(-PLOT_WINDOW_S, 0.0)),
             "y": uplot.Scale(auto=True),
         },
-        "axes": (axis, axis),
+        "axes": (_axis(40), _axis(16)),
+        "legend": uplot.Legend(live=False),  # names only: no "--" values without a cursor
         "title": spec.title,
     }
 
@@ -135,16 +141,23 @@ def _options(spec: PlotSpec) -> dict:
 class TelemetryPlots:
     def __init__(self, gui: viser.GuiApi) -> None:
         t0 = np.array([-PLOT_WINDOW_S, 0.0])
+        self.blank = [(t0, *(np.zeros(2),) * len(spec.series)) for spec in PLOTS]
         self.handles = [
-            gui.add_uplot((t0, *(np.zeros(2),) * len(spec.series)), aspect=2.4, **_options(spec))
-            for spec in PLOTS
+            gui.add_uplot(data, aspect=2.4, **_options(spec))
+            for data, spec in zip(self.blank, PLOTS, strict=True)
         ]
+        self.showing_blank = True
 
     def update(self, log: Log, params: SimParams) -> None:
         """Redraw every plot from the recent rows of the log."""
         table = recent_rows(log, COLUMNS, PLOT_WINDOW_S, PLOT_POINTS)
-        if len(table) == 0:
+        if len(table) == 0:  # a restart: no curves of the previous run
+            if not self.showing_blank:
+                for handle, data in zip(self.handles, self.blank, strict=True):
+                    handle.data = data
+                self.showing_blank = True
             return
+        self.showing_blank = False
         rows = {name: table[:, i] for i, name in enumerate(COLUMNS)}
         for spec, handle in zip(PLOTS, self.handles, strict=True):
             handle.data = (rows["t"] - rows["t"][-1], *spec.values(rows, params))

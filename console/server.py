@@ -15,6 +15,7 @@ import random
 import threading
 import time
 import traceback
+import warnings
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -33,6 +34,9 @@ PANEL_LABEL = "Mission control"
 DEFAULT_MAX_SESSIONS = 16
 BRAND = (43, 179, 192)
 LOGGER = logging.getLogger(__name__)
+# A tab that closes while its view's frame is being drawn: the rest of that frame goes to a
+# closed connection. Expected and harmless (the view stops at its next tick); not news.
+warnings.filterwarnings("ignore", message=r"Queued a \w+ on a closed connection")
 
 
 @dataclass(frozen=True)
@@ -131,6 +135,15 @@ class ConsoleServer:
         camera = self.viser.initial_camera
         camera.position, camera.look_at, camera.up = position, look_at, (0.0, 0.0, -1.0)
 
+    def _aim_camera(self, client: viser.ClientHandle) -> None:
+        """Start every viewer on the initial view: a browser's first camera report can
+        still carry viser's default pose, which a followed camera would otherwise keep."""
+        position, look_at = initial_camera(self.options.scenario)
+        camera = client.camera
+        camera.up_direction = (0.0, 0.0, -1.0)
+        camera.position = position
+        camera.look_at = look_at  # after the position, which moves the look-at point too
+
     def _all_clients(self) -> list[viser.ClientHandle]:
         return list(self.viser.get_clients().values())
 
@@ -140,6 +153,7 @@ class ConsoleServer:
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         _accept_only_gui_values(client._websock_connection)
+        self._aim_camera(client)
         if self.options.shared:
             return
         with self._lock:

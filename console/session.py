@@ -33,7 +33,7 @@ from sim import commands as cmd
 from sim.config import ConfigError, Scenario, with_changes
 from sim.log import Log
 from sim.loop import Outputs, SimState, apply_command, init_state, step
-from sim.params import SimParams
+from sim.params import DiverMotion, SimParams
 
 SPEED_MIN, SPEED_MAX = 0.25, 10.0
 MAX_CATCHUP_WALL_S = 0.05  # wall time worth of steps one `advance` may run
@@ -181,7 +181,7 @@ class Session:
         self.params = scenario.params
         self.rng = np.random.default_rng(self.params.seed)
         self.state: SimState = init_state(self.params, self.rng)
-        self.outputs: Outputs | None = self._initial_outputs()
+        self.outputs: Outputs | None = self._preview()
         self.fixes: deque[tuple[float, np.ndarray]] = deque(maxlen=FIXES_KEPT)
         self.log = Log.with_capacity(4096, LOG_MAX_ROWS)
         self.fault: str | None = None
@@ -190,9 +190,9 @@ class Session:
         self._rtf_samples.clear()
         self.generation += 1
 
-    def _initial_outputs(self) -> Outputs | None:
-        """What the state at t = 0 shows, so that a paused restart is drawn at once. The step
-        runs on a copy of the rng and is not kept: the run itself is unchanged."""
+    def _preview(self) -> Outputs | None:
+        """What the current state shows, so that a paused restart, drag or change is drawn at
+        once. The step runs on a copy of the rng and is not kept: the run is unchanged."""
         try:
             with np.errstate(all="ignore"):
                 _, outputs = step(self.state, None, self.params, copy.deepcopy(self.rng))
@@ -261,10 +261,12 @@ class Session:
             if isinstance(command, Reset) and batch and isinstance(batch[-1], Reset):
                 command = Reset(command.scenario or batch.pop().scenario)
             batch.append(command)
-        self._log_dropped()
         for command in batch:
             self._apply_safely(command)
             self.n_applied += 1
+        self._log_dropped()  # after the batch, so that a reset in it keeps this message
+        if batch and self.paused and self.fault is None:
+            self.outputs = self._preview() or self.outputs
 
     def _log_dropped(self) -> None:
         with self._drop_lock:
@@ -307,9 +309,13 @@ class Session:
             self._log("session", f"speed x{self.speed:g}", key="speed")
         elif isinstance(command, Reset):
             self._start(command.scenario or replace(self.scenario, params=self.params))
+            self.events.clear()  # the event log, like the data log, covers this run only
             self._log("session", f"reset: scenario {self.scenario.name}")
 
     def _apply_sim_command(self, command: cmd.Command) -> None:
+        scripted_or_wandering = self.params.diver.motion is not DiverMotion.CONSTANT
+        if isinstance(command, cmd.SetDiverVelocity) and scripted_or_wandering:
+            self._change_params({"diver.motion": "constant"})  # the operator takes over
         self.state = apply_command(self.state, command, self.params)
         self._log(*describe(command, self.state))
 

@@ -15,6 +15,7 @@ from playwright.sync_api import Browser, Page
 
 from console.server import ConsoleServer
 from console.session import Session
+from console.view import initial_camera
 from sim.params import PositionMode
 
 pytestmark = [pytest.mark.browser, skip_unless_chromium]
@@ -86,12 +87,26 @@ def test_browser_drives_the_sim(browser: Browser, server: ConsoleServer) -> None
 
 
 def test_the_camera_follows_the_diver_then_the_auv(browser: Browser, server: ConsoleServer) -> None:
-    """The browser's own camera (as it reports it back) is kept centred on the chosen target."""
-    page = open_viser_page(browser, server.url, ready_text="Diver gestures", timeout_s=60)
+    """Every tab starts on the initial view (not viser's default close-up), and the
+    browser's own camera (as it reports it back) stays centred on the chosen target."""
+    pages = [
+        open_viser_page(browser, server.url, ready_text="Diver gestures", timeout_s=60)
+        for _ in range(3)
+    ]
     try:
-        session = the_session(server)
+        assert wait_until(lambda: len(server.sessions()) == 3)
+        position, look_at = initial_camera(server.options.scenario)
+        expected = np.linalg.norm(position - look_at)
+
+        def at_the_initial_distance(camera) -> bool:
+            distance = np.linalg.norm(camera.position - camera.look_at)
+            return abs(distance - expected) < 0.05 * expected
+
+        for client in server.viser.get_clients().values():
+            assert wait_until(lambda c=client: at_the_initial_distance(c.camera)), client.client_id
+        page, (client, *_) = pages[0], server.viser.get_clients().values()
+        session = server.sessions()[client.client_id]
         page.get_by_role("button", name="5", exact=True).click()
-        (client,) = server.viser.get_clients().values()
 
         def centred_on(target: np.ndarray) -> bool:
             return bool(np.linalg.norm(client.camera.look_at - target) < 0.3)
@@ -103,4 +118,5 @@ def test_the_camera_follows_the_diver_then_the_auv(browser: Browser, server: Con
         assert wait_until(lambda: centred_on(session.outputs.eta[:3]))
         assert not centred_on(session.outputs.diver_p)
     finally:
-        page.close()
+        for page in pages:
+            page.close()

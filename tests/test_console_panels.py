@@ -19,6 +19,7 @@ from console.panels import SPEEDS
 from console.scheduler import Scheduler
 from console.session import SessionCommand
 from console.view import Audience, SessionView, export
+from sim import commands as cmd
 from sim.commands import Gesture
 from sim.config import PRESETS
 from sim.log import COLUMNS
@@ -238,6 +239,45 @@ def test_a_restart_while_paused_shows_t0_at_once(view: SessionView, clock: Virtu
     assert "0.00 s" in view.panel.status.content
     np.testing.assert_allclose(view.scene.auv.position, start)
     assert session.log.n == 0  # the preview of t = 0 is not a step
+
+
+def test_while_paused_a_drag_and_a_change_are_drawn_at_once(
+    view: SessionView, clock: VirtualClock
+) -> None:
+    view.panel.run_group.value = "Pause"
+    clock.run(view, 0.1)
+    k = view.session.state.k
+    view.session.submit(cmd.MoveDiver((7.0, 14.0, 20.0)))
+    slider(view, "guidance.r_safe").value = 6.5
+    clock.run(view, 0.02)
+    np.testing.assert_allclose(view.scene.diver.position, (7.0, 14.0, 20.0))
+    assert view.scene.path.scale == (6.5, 6.5, 1.0)
+    assert view.session.state.k == k  # drawn, not stepped
+
+
+def test_a_restart_clears_the_plots_and_the_event_log(
+    view: SessionView, clock: VirtualClock
+) -> None:
+    clock.run(view, 2.0)
+    ranges = view.plots.handles[0].data[1]
+    assert len(ranges) > 10 and np.all(ranges > 0)
+    view.panel.run_group.value = "Pause"
+    clock.run(view, 0.1)
+    view.panel.run_group.value = "Restart"
+    clock.run(view, 0.5)
+    assert all(np.all(h.data[1] == 0.0) and len(h.data[0]) == 2 for h in view.plots.handles)
+    assert [e.text for e in view.session.events] == ["reset: scenario paper"]
+    assert "paused" not in view.panel.events.content
+
+
+def test_swimming_a_scripted_diver_takes_it_over() -> None:
+    with offline_view("survey_legs") as view:
+        clock = VirtualClock()
+        speed, heading, depth_rate = view.panel.vectors["diver_v"].handles
+        speed.value, heading.value, depth_rate.value = 0.0, 0.0, 0.2
+        clock.run(view, 3.0)
+        assert view.session.params.diver.motion == "constant"
+        np.testing.assert_allclose(view.session.outputs.diver_v, (0.0, 0.0, 0.2), atol=1e-12)
 
 
 def test_the_latest_of_concurrent_slider_moves_wins(view: SessionView, clock: VirtualClock) -> None:
