@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -54,7 +55,7 @@ def _run(args: argparse.Namespace) -> int:
     scenario = load(args.scenario)
     overrides = {k: getattr(args, k) for k in ("duration", "seed") if getattr(args, k) is not None}
     params = (
-        validate({**to_dict(scenario.params), **overrides}, "flags")
+        validate({**to_dict(scenario.params), **overrides}, "--duration/--seed")
         if overrides
         else (scenario.params)
     )
@@ -89,7 +90,11 @@ def _print_summary(figures: dict[str, float]) -> None:
     for key, label in _METRIC_LABELS.items():
         unit = key.rsplit("_", 1)[-1]
         unit = {"fraction": "", "s": "s", "m": "m", "deg": "deg", "mps": "m/s"}.get(unit, "")
-        print(f"  {label:52s} {figures[key]:8.3f} {unit}")
+        value = figures[key]
+        shown = f"{value:8.3f} {unit}" if math.isfinite(value) else f"{'-':>8s}"
+        print(f"  {label:52s} {shown}")
+    if not math.isfinite(figures["convergence_time_s"]):
+        print("  (the range never came within 0.25 m of r_safe: run longer for the range figures)")
     print(
         f"  {'wall time / real-time factor':52s} {figures['wall_time_s']:8.2f} s"
         f"  (x{figures['real_time_factor']:.0f})\n"

@@ -174,6 +174,9 @@ def load_file(path: str | Path) -> Scenario:
     base_name = data.pop("preset", "paper")
     name = str(data.pop("name", path.stem))
     description = str(data.pop("description", f"from {path.name}"))
+    if base_name not in PRESETS:
+        allowed = ", ".join(PRESETS)
+        raise ConfigError(str(path), [f"preset = {base_name!r}: allowed are {allowed}"])
     base = preset(str(base_name))
     params = validate(_merge(to_dict(base.params), data), str(path))
     return Scenario(name, description, params)

@@ -124,5 +124,20 @@ def test_cli_rejects_bad_input_without_a_traceback(tmp_path):
     binary.write_bytes(b"\xff\xfe\x00bad")
     out = run_cli("validate", str(binary))
     assert out.returncode == 2 and "not UTF-8" in out.stderr and "Traceback" not in out.stderr
+    on_a_bad_preset = tmp_path / "on_a_bad_preset.toml"
+    on_a_bad_preset.write_text('preset = "nope"\n')
+    out = run_cli("validate", str(on_a_bad_preset))
+    assert (
+        out.returncode == 2
+        and str(on_a_bad_preset) in out.stderr
+        and "preset = 'nope'" in out.stderr
+    )
     out = run_cli("scenarios")
     assert out.returncode == 0 and all(name in out.stdout for name in PRESETS)
+
+
+def test_a_run_too_short_to_converge_says_so(tmp_path):
+    out = run_cli("run", "--duration", "5", "--no-report", "--out", str(tmp_path))
+    assert out.returncode == 0 and "nan" not in out.stdout
+    assert "never came within 0.25 m of r_safe" in out.stdout
+    assert json.loads((tmp_path / "metrics.json").read_text())["convergence_time_s"] is None
