@@ -2,7 +2,7 @@
 
 `active_conditions` reads one step's outputs against the thresholds in
 `sim.params.GuidanceParams`; `AlarmMonitor` turns those conditions into raise and clear
-events, holding each alarm for `clear_after_s` of sim time so a flickering condition gives
+events, holding each alarm for `clear_after_s` (3 s) of sim time so a flickering condition gives
 one alarm, not a storm of notifications. Thruster saturation is raised only once the demand
 has exceeded the limit for `RAISE_AFTER_S` continuously: a start-up transient is no alarm.
 """
@@ -73,7 +73,7 @@ class AlarmMonitor:
     """Raise an alarm once its condition has held for its `RAISE_AFTER_S` (others at once);
     clear it once the condition has been false for `clear_after_s` of sim time."""
 
-    def __init__(self, clear_after_s: float = 1.0) -> None:
+    def __init__(self, clear_after_s: float = 3.0) -> None:
         self.clear_after_s = clear_after_s
         self.active: dict[Alarm, str] = {}
         self._last_true: dict[Alarm, float] = {}
