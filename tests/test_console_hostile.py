@@ -7,6 +7,7 @@ import asyncio
 import math
 
 import numpy as np
+import pytest
 from console_testing import connect, console_server, only_session, poll, wait_for_label
 
 from console.scene import HANDLE_ABOVE_M
@@ -40,6 +41,7 @@ def test_bad_gui_values_are_clamped_or_ignored() -> None:
     asyncio.run(scenario())
 
 
+@pytest.mark.filterwarnings("ignore:.*does not match annotation:UserWarning")  # sent on purpose
 def test_dragged_positions_are_clamped_to_the_work_area() -> None:
     async def scenario() -> None:
         with console_server() as server:
