@@ -105,6 +105,7 @@ class PanelActions:
     download: Callable[[str, viser.ClientHandle | None], None]  # "csv" or "metrics"
     set_camera_target: Callable[[str], None]  # one of CAMERA_TARGETS
     set_handles_visible: Callable[[bool], None]
+    set_labels_visible: Callable[[bool], None]
 
 
 class ControlPanel:
@@ -171,6 +172,9 @@ class ControlPanel:
             self._on_update(
                 handles, lambda: self.actions.set_handles_visible(handles.value is True)
             )
+            labels = self.gui.add_checkbox("Labels", True)
+            self._on_update(labels, lambda: self.actions.set_labels_visible(labels.value is True))
+            self.labels_choice = labels
             self.gui.add_html(render_legend())
         with self.gui.add_folder("Event log"):
             self.events = self.gui.add_html("")

@@ -130,6 +130,7 @@ class SceneView:
         self._dragging: set[str] = set()
         self._diver_wxyz = np.array([1.0, 0.0, 0.0, 0.0])
         self._params: SimParams | None = None  # the params last drawn
+        self.labels: list[viser.LabelHandle] = []
         scene.set_up_direction("-z")
         self._add_environment()
         self._add_bodies()
@@ -164,9 +165,11 @@ class SceneView:
         self, name: str, text: str, down_m: float, anchor: LabelAnchor = "bottom-center"
     ) -> viser.LabelHandle:
         """A small label `down_m` below (negative: above) its parent node."""
-        return self.scene.add_label(
+        label = self.scene.add_label(
             name, text, position=(0.0, 0.0, down_m), anchor=anchor, font_screen_scale=0.75
         )
+        self.labels.append(label)
+        return label
 
     def _cloud(self, name: str, color: Color, size: float) -> viser.PointCloudHandle:
         empty = np.zeros((1, 3), np.float32)
@@ -279,6 +282,10 @@ class SceneView:
         return on_drag
 
     # -- updating ------------------------------------------------------------------------
+
+    def show_labels(self, visible: bool) -> None:
+        for label in self.labels:
+            label.visible = visible
 
     def show_handles(self, visible: bool) -> None:
         for handle in self.handles.values():

@@ -87,6 +87,7 @@ class SessionView:
             download=self.download,
             set_camera_target=self._set_camera_target,
             set_handles_visible=self.scene.show_handles,
+            set_labels_visible=self.scene.show_labels,
         )
         self.panel = ControlPanel(gui, actions, session.scenario)
         gui.main_panel.dock_right()

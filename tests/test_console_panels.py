@@ -280,6 +280,17 @@ def test_swimming_a_scripted_diver_takes_it_over() -> None:
         np.testing.assert_allclose(view.session.outputs.diver_v, (0.0, 0.0, 0.2), atol=1e-12)
 
 
+def test_the_labels_checkbox_hides_and_shows_the_labels(
+    view: SessionView, clock: VirtualClock
+) -> None:
+    view.panel.labels_choice.value = False
+    clock.run(view, 0.05)
+    assert view.scene.labels and not any(label.visible for label in view.scene.labels)
+    view.panel.labels_choice.value = True
+    clock.run(view, 0.05)
+    assert all(label.visible for label in view.scene.labels)
+
+
 def test_the_latest_of_concurrent_slider_moves_wins(view: SessionView, clock: VirtualClock) -> None:
     """viser runs callbacks on a thread pool: a callback preempted between reading the
     value and submitting it must not submit an older value after a newer one."""
