@@ -189,17 +189,18 @@ class ConsoleServer:
         self._admit_waiting()
 
     def _admit_waiting(self) -> None:
-        """Give freed slots to the clients waiting longest."""
+        """Give freed slots to the clients waiting longest; tell the rest their place."""
         while True:
             with self._lock:
                 if not self._waiting or len(self._views) >= self.options.max_sessions:
-                    return
+                    break
                 client_id = next(iter(self._waiting))
                 client, notices = self._waiting.pop(client_id)
                 self._views[client_id] = None
             for notice in notices:
                 notice.remove()
             self._start_session(client)
+        self._show_places_in_line()
 
     def _on_view_error(self, view: Ticking, error: Exception) -> None:
         """A view failed in `tick` (the scheduler logged it and dropped it): tell its
@@ -220,15 +221,25 @@ class ConsoleServer:
                 LOGGER.exception("could not tell a client its session stopped")
 
     def _tell_full(self, client: viser.ClientHandle) -> list[Any]:
-        """Tell a turned-away client it waits in line; return the notices to remove."""
-        limit = self.options.max_sessions
-        text = (
-            f"All {limit} simulation sessions of this console are in use. Keep this tab "
-            "open: your own session starts here as soon as one frees."
-        )
+        """Tell a turned-away client it waits in line; return the notices to remove (the
+        first, the panel's message, also shows the place in line)."""
         return [
-            client.gui.add_markdown(f"### The console is full\n\n{text}"),
-            client.add_notification(
-                "The console is full", text, color="yellow", with_close_button=True
-            ),
+            client.gui.add_markdown(self._full_message(len(self._waiting) + 1)),
+            client.add_notification("The console is full", self._full_text(), color="yellow"),
         ]
+
+    def _full_text(self) -> str:
+        return (
+            f"All {self.options.max_sessions} simulation sessions of this console are in use. "
+            "Keep this tab open: your own session starts here as soon as one frees."
+        )
+
+    def _full_message(self, place: int) -> str:
+        return (
+            f"### The console is full\n\n{self._full_text()}\n\n**You are number {place} in line.**"
+        )
+
+    def _show_places_in_line(self) -> None:
+        with self._lock:
+            for place, (_, notices) in enumerate(self._waiting.values(), start=1):
+                notices[0].content = self._full_message(place)

@@ -68,12 +68,13 @@ def test_the_cap_is_enforced_and_a_freed_slot_goes_to_the_one_waiting_longest() 
             c = await connect(server)
             assert await c.wait_for(_full_message, timeout=30), "the newcomer was not told"
             d = await connect(server)
-            assert await d.wait_for(_full_message, timeout=30)
+            assert await d.wait_for(lambda cl: _full_message(cl, "number 2 in line"), timeout=30)
             assert len(server.sessions()) == 2 and len(server.scheduler) == 2
             await a.close()  # c waited longest: its tab gets the slot, no reload
             assert await c.wait_for(lambda cl: not _full_message(cl), timeout=30)
             assert await c.wait_for(sees_the_auv_move, timeout=30)
-            assert len(server.sessions()) == 2 and _full_message(d)
+            assert await d.wait_for(lambda cl: _full_message(cl, "number 1 in line"), timeout=30)
+            assert len(server.sessions()) == 2
             await d.close()  # a waiting client leaving frees nothing and breaks nothing
             await b.close()
             assert await poll(lambda: len(server.sessions()) == 1)
@@ -88,8 +89,8 @@ def sees_the_auv_move(client) -> bool:
     return pose is not None and pose.position != (0.0, 0.0, 0.0)
 
 
-def _full_message(client) -> bool:
-    return any("console is full" in str(e.props.get("_markdown", "")) for e in client.gui.values())
+def _full_message(client, words: str = "console is full") -> bool:
+    return any(words in str(e.props.get("_markdown", "")) for e in client.gui.values())
 
 
 def test_shared_mode_runs_one_session_for_every_viewer() -> None:
