@@ -230,8 +230,8 @@ class ConsoleServer:
 
     def _full_text(self) -> str:
         return (
-            f"All {self.options.max_sessions} simulation sessions of this console are in use. "
-            "Keep this tab open: your own session starts here as soon as one frees."
+            f"Every simulation session of this console is in use ({self.options.max_sessions} "
+            "at most). Keep this tab open: your own session starts here as soon as one frees."
         )
 
     def _full_message(self, place: int) -> str:
