@@ -265,7 +265,10 @@ class Session:
             self._apply_safely(command)
             self.n_applied += 1
         self._log_dropped()  # after the batch, so that a reset in it keeps this message
-        if batch and self.paused and self.fault is None:
+        # A drag or change while paused is drawn at once. Not after Step, whose outputs are
+        # real, nor after Reset, which previews t = 0 itself.
+        redraw = any(isinstance(c, (*SIM_COMMANDS, ChangeParams)) for c in batch)
+        if redraw and self.paused and self.fault is None:
             self.outputs = self._preview() or self.outputs
 
     def _log_dropped(self) -> None:
