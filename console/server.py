@@ -26,7 +26,7 @@ from viser.theme import TitlebarConfig, TitlebarImage
 from console.assets import logo_data_url
 from console.scheduler import Scheduler, Ticking
 from console.session import Session
-from console.view import Audience, SessionView, initial_camera
+from console.view import Audience, SessionView, aim_camera, initial_camera
 from sim.config import Scenario
 
 TITLE = "AUV · Diver Mission Console"
@@ -135,15 +135,6 @@ class ConsoleServer:
         camera = self.viser.initial_camera
         camera.position, camera.look_at, camera.up = position, look_at, (0.0, 0.0, -1.0)
 
-    def _aim_camera(self, client: viser.ClientHandle) -> None:
-        """Start every viewer on the initial view: a browser's first camera report can
-        still carry viser's default pose, which a followed camera would otherwise keep."""
-        position, look_at = initial_camera(self.options.scenario)
-        camera = client.camera
-        camera.up_direction = (0.0, 0.0, -1.0)
-        camera.position = position
-        camera.look_at = look_at  # after the position, which moves the look-at point too
-
     def _all_clients(self) -> list[viser.ClientHandle]:
         return list(self.viser.get_clients().values())
 
@@ -153,7 +144,7 @@ class ConsoleServer:
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         _accept_only_gui_values(client._websock_connection)
-        self._aim_camera(client)
+        aim_camera(client.camera, self.options.scenario)
         if self.options.shared:
             return
         with self._lock:

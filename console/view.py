@@ -164,6 +164,9 @@ class SessionView:
         few times a second rather than at the full scene rate."""
         for client in self.audience.clients():
             camera = client.camera
+            if at_viser_default(camera):  # the browser fell back to its own start pose
+                aim_camera(camera, self.session.scenario)
+                continue
             offset = p - camera.look_at
             if offset @ offset > FOLLOW_DEAD_BAND_M**2:
                 camera.position = camera.position + offset  # moves the look-at point with it
@@ -225,3 +228,18 @@ def initial_camera(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     up = np.array([0.0, 0.0, -1.0])  # NED: up is -z
     offset = side - 0.6 * along + 0.6 * up
     return diver + distance * offset / np.linalg.norm(offset), diver
+
+
+def aim_camera(camera: viser.CameraHandle, scenario: Scenario) -> None:
+    """Put a viewer's camera on the initial view."""
+    position, look_at = initial_camera(scenario)
+    camera.up_direction = (0.0, 0.0, -1.0)
+    camera.position = position
+    camera.look_at = look_at  # after the position, which moves the look-at point too
+
+
+def at_viser_default(camera: viser.CameraHandle) -> bool:
+    """Whether a browser reports viser's built-in start pose, (3, 3, 3) to the origin. A
+    loaded browser can apply it after the server aimed the camera; a followed camera would
+    then keep its 5 m close-up. No operator lands exactly on it."""
+    return not np.any(camera.look_at) and np.allclose(np.abs(camera.position), 3.0)

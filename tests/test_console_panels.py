@@ -9,6 +9,7 @@ import math
 import threading
 import time
 from collections.abc import Iterator
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ import console.view as view_module
 from console.panels import SPEEDS
 from console.scheduler import Scheduler
 from console.session import SessionCommand
-from console.view import Audience, SessionView, export
+from console.view import Audience, SessionView, export, initial_camera
 from sim import commands as cmd
 from sim.commands import Gesture
 from sim.config import PRESETS
@@ -289,6 +290,16 @@ def test_the_labels_checkbox_hides_and_shows_the_labels(
     view.panel.labels_choice.value = True
     clock.run(view, 0.05)
     assert all(label.visible for label in view.scene.labels)
+
+
+def test_a_camera_back_at_viser_default_pose_is_aimed_again(view: SessionView) -> None:
+    """A loaded browser may apply viser's own start pose after the server aimed it."""
+    camera = SimpleNamespace(position=np.array([3.0, 3.0, -3.0]), look_at=np.zeros(3))
+    view.audience = Audience(lambda: [SimpleNamespace(camera=camera)], view.audience.atomic)
+    VirtualClock().run(view, 0.1)
+    position, look_at = initial_camera(view.session.scenario)
+    np.testing.assert_allclose(camera.look_at, look_at)
+    np.testing.assert_allclose(camera.position, position)
 
 
 def test_the_latest_of_concurrent_slider_moves_wins(view: SessionView, clock: VirtualClock) -> None:
