@@ -239,7 +239,8 @@ def aim_camera(camera: viser.CameraHandle, scenario: Scenario) -> None:
 
 
 def at_viser_default(camera: viser.CameraHandle) -> bool:
-    """Whether a browser reports viser's built-in start pose, (3, 3, 3) to the origin. A
-    loaded browser can apply it after the server aimed the camera; a followed camera would
-    then keep its 5 m close-up. No operator lands exactly on it."""
-    return not np.any(camera.look_at) and np.allclose(np.abs(camera.position), 3.0)
+    """Whether a browser reports viser's built-in start position, (3, 3, 3) up to signs. A
+    loaded browser can apply it (with or without its look-at point) after the server aimed
+    the camera; a followed camera would then keep that close-up. No operator lands exactly
+    on it."""
+    return bool(np.allclose(np.abs(camera.position), 3.0))

@@ -294,12 +294,14 @@ def test_the_labels_checkbox_hides_and_shows_the_labels(
 
 def test_a_camera_back_at_viser_default_pose_is_aimed_again(view: SessionView) -> None:
     """A loaded browser may apply viser's own start pose after the server aimed it."""
-    camera = SimpleNamespace(position=np.array([3.0, 3.0, -3.0]), look_at=np.zeros(3))
-    view.audience = Audience(lambda: [SimpleNamespace(camera=camera)], view.audience.atomic)
-    VirtualClock().run(view, 0.1)
     position, look_at = initial_camera(view.session.scenario)
-    np.testing.assert_allclose(camera.look_at, look_at)
-    np.testing.assert_allclose(camera.position, position)
+    clock = VirtualClock()
+    for half_applied_look_at in (np.zeros(3), look_at):  # both seen in a loaded chromium
+        camera = SimpleNamespace(position=np.array([3.0, 3.0, -3.0]), look_at=half_applied_look_at)
+        view.audience = Audience(lambda c=camera: [SimpleNamespace(camera=c)], view.audience.atomic)
+        clock.run(view, 0.1)
+        np.testing.assert_allclose(camera.look_at, look_at)
+        np.testing.assert_allclose(camera.position, position)
 
 
 def test_the_latest_of_concurrent_slider_moves_wins(view: SessionView, clock: VirtualClock) -> None:
