@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+from sim import sweep
 from sim.config import PRESETS, ConfigError, load, to_dict, validate
 from sim.log import write_atomic
 from sim.metrics import metrics, metrics_json
@@ -41,6 +42,7 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser("scenarios", help="list the presets")
     v = sub.add_parser("validate", help="check a scenario file")
     v.add_argument("file")
+    sweep.add_arguments(sub.add_parser("sweep", help="Monte Carlo runs and parameter sweeps"))
     return parser
 
 
@@ -112,6 +114,8 @@ def main(argv: list[str] | None = None) -> int:
             scenario = load(args.file)
             print(f"{args.file}: valid ({scenario.name}, {scenario.params.duration:g} s)")
             return 0
+        if args.command == "sweep":
+            return sweep.command(args)
         return _run(args)
     except ConfigError as error:
         print(f"auv-sim: {error}", file=sys.stderr)

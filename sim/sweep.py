@@ -1,0 +1,1054 @@
+"""`auv-sim sweep`: Monte Carlo runs and parameter sweeps, on the local cores or a Dask cluster.
+
+A sweep is a base scenario, a list of configurations (the base with the values of a grid
+and/or random draws set) and a list of seeds. Run (c, s) is configuration c with scenario
+seed s: the seeds are common to all configurations (common random numbers), so every
+configuration meets the same divers, currents, model errors and sensor noise.
+
+For the next tool (`auv-sim tune`, the console's "evaluate over N seeds"):
+
+- `evaluate(params_list, workers=None, cluster=None, progress=None)` evaluates any list of
+  `SimParams` with the chunked executor and returns, in order, a metrics dict per run (the
+  keys of `sim.metrics.metrics`) or the error text of a run that faulted.
+- `sim.sweep_report.summary_statistics(results)` reduces one configuration's results to
+  median / p5 / p95 / worst of each metric and the fraction of runs within r_safe +- 0.5 m.
+
+The file format, the CLI and the outputs are described in the README ("Monte Carlo and
+sweeps") and in `examples/sweep_kp_lambda.toml`.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import dataclasses
+import io
+import itertools
+import json
+import math
+import os
+import signal
+import sys
+import time
+import uuid
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from sim.config import PRESETS, ConfigError, load, to_dict, validate
+from sim.log import write_atomic
+from sim.metrics import metrics
+from sim.params import SimParams
+from sim.runner import SimulationError, run
+
+Result = dict[str, float] | str  # a run's metrics, or the error text of a run that faulted
+Progress = Callable[[int, int], None]  # progress(runs done, runs in all)
+
+ENGINE = "scalar (sim.runner.run + sim.metrics.metrics per run)"
+STEP_COST_S = 1.0e-4  # one closed-loop step of ENGINE on one core (README: 93 us)
+TARGET_CHUNK_S = 2.0  # work per chunk: well above the per-task overhead of a pool or Dask
+MIN_CHUNK_S = 1.0
+CHUNKS_PER_WORKER = 4  # fewer and larger chunks only when each would be under MIN_CHUNK_S
+RETRIES = 2  # resubmissions of a chunk whose worker died (Dask: retries= of submit)
+MAX_CONFIGS = 100_000
+
+
+# ---------------------------------------------------------------------------------------
+# Evaluating runs
+
+
+def _scalar_batch_metrics(params_list: Sequence[SimParams]) -> list[Result]:
+    """`batch_metrics` of sim/batch.py, on the scalar path until that engine lands."""
+    out: list[Result] = []
+    for params in params_list:
+        try:
+            out.append(metrics(run(params), params))
+        except SimulationError as error:
+            out.append(str(error))
+        except Exception as error:  # a run that faults is a row, not a crash of the sweep
+            out.append(f"{type(error).__name__}: {error}")
+    return out
+
+
+def evaluate_chunk(params_list: Sequence[SimParams]) -> list[Result]:
+    """The unit of work sent to a worker process or a Dask worker: one chunk of runs.
+
+    Module-level and importable (`sim.sweep.evaluate_chunk`), so workers that run the
+    project's image or venv unpickle it by reference.
+    """
+    return _scalar_batch_metrics(params_list)
+
+
+@lru_cache(maxsize=1)
+def metric_names() -> tuple[str, ...]:
+    """The keys of `sim.metrics.metrics`, in its order (from a 0.1 s run of the defaults)."""
+    params = validate({"duration": 0.1})
+    return tuple(metrics(run(params), params))
+
+
+def available_cores() -> int:
+    """The cores this process may use (its CPU affinity), not the machine's count."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def chunk_size(params_list: Sequence[SimParams], workers: int) -> int:
+    """Runs per chunk from the estimated cost: about TARGET_CHUNK_S of work, smaller if that
+    leaves fewer than CHUNKS_PER_WORKER chunks per worker, never under MIN_CHUNK_S."""
+    if not params_list:
+        return 1
+    steps = sum(p.duration / p.dt for p in params_list) / len(params_list)
+    run_s = max(steps * STEP_COST_S, 1e-6)
+    size = math.ceil(TARGET_CHUNK_S / run_s)
+    balanced = math.ceil(len(params_list) / (CHUNKS_PER_WORKER * max(workers, 1)))
+    return max(1, min(size, max(balanced, math.ceil(MIN_CHUNK_S / run_s))))
+
+
+def _chunk_error(error: BaseException) -> str:
+    return f"chunk failed: {type(error).__name__}: {error}"
+
+
+Deliver = Callable[[list[int], list[Result]], None]
+
+
+def _ignore_sigint() -> None:
+    """Worker initializer: Ctrl-C goes to the whole process group; only the parent acts."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+class _LocalPool:
+    """Worker processes on this machine (forkserver: no fork of a threaded parent)."""
+
+    def __init__(self, workers: int | None):
+        self.workers = workers or available_cores()
+        self.where = f"{self.workers} local worker process{'es' if self.workers > 1 else ''}"
+        self._pool: ProcessPoolExecutor | None = None
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        import multiprocessing
+
+        context = multiprocessing.get_context("forkserver")
+        context.set_forkserver_preload(["sim.sweep"])
+        self._pool = ProcessPoolExecutor(self.workers, context, initializer=_ignore_sigint)
+        return self._pool
+
+    def run(self, chunks: list[list[int]], params: Sequence[SimParams], deliver: Deliver) -> None:
+        todo = dict(enumerate(chunks))
+        for attempt in range(RETRIES + 1):
+            pool = self._new_pool()
+            futures = {pool.submit(evaluate_chunk, [params[i] for i in todo[c]]): c for c in todo}
+            broken: BaseException | None = None
+            for future in as_completed(futures):
+                c = futures[future]
+                try:
+                    results = future.result()
+                except BrokenProcessPool as error:  # a worker died: resubmit what is left
+                    broken = error
+                    continue
+                except Exception as error:
+                    results = [_chunk_error(error)] * len(todo[c])
+                deliver(todo.pop(c), results)
+            pool.shutdown()
+            self._pool = None
+            if not todo:
+                return
+            if attempt == RETRIES:
+                for c in list(todo):
+                    deliver(todo.pop(c), [_chunk_error(broken)] * len(chunks[c]))
+
+    def close(self, abort: bool) -> None:
+        """On abort (Ctrl-C): cancel what is queued and stop the runs in progress."""
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        processes = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=not abort, cancel_futures=True)
+        if abort:
+            for process in processes:
+                process.terminate()
+            for process in processes:
+                process.join(5)
+
+
+class _DaskCluster:
+    """Chunks submitted to an existing Dask distributed scheduler, streamed back as done."""
+
+    def __init__(self, address: str):
+        from distributed import Client
+
+        self.address = address
+        try:
+            self.client = Client(address, timeout="20s", set_as_default=False)
+        except (OSError, TimeoutError) as error:
+            raise ExecutionError(f"cannot reach the Dask scheduler at {address}: {error}") from None
+        info = self.client.scheduler_info()
+        self.workers = sum(w.get("nthreads", 1) for w in info.get("workers", {}).values())
+        self.where = f"Dask cluster {address} ({self.workers} worker threads)"
+        self._futures: list = []
+
+    def run(self, chunks: list[list[int]], params: Sequence[SimParams], deliver: Deliver) -> None:
+        from distributed import as_completed as dask_completed
+
+        token = uuid.uuid4().hex[:8]
+        futures = {}
+        for c, indices in enumerate(chunks):
+            future = self.client.submit(
+                evaluate_chunk,
+                [params[i] for i in indices],
+                key=f"auv-sweep-{token}-{c}",
+                pure=False,
+                retries=RETRIES,
+            )
+            futures[future] = c
+        self._futures = list(futures)
+        for future in dask_completed(self._futures):
+            c = futures[future]
+            if future.status == "finished":
+                results = future.result()
+            else:
+                results = [_chunk_error(future.exception())] * len(chunks[c])
+            deliver(chunks[c], results)
+        self._futures = []
+
+    def close(self, abort: bool) -> None:
+        if abort and self._futures:
+            self.client.cancel(self._futures)
+        self.client.close()
+
+
+class ExecutionError(RuntimeError):
+    """The executor could not start (e.g. no scheduler at the given address)."""
+
+
+@dataclass
+class Execution:
+    """How a set of runs was executed (for the log line and sweep.json)."""
+
+    where: str
+    workers: int
+    chunk: int
+    chunks: int
+    wall_s: float = 0.0
+
+
+def execute(
+    params_list: Sequence[SimParams],
+    deliver: Deliver,
+    *,
+    workers: int | None = None,
+    cluster: str | None = None,
+    chunk: int | None = None,
+    progress: Progress | None = None,
+    started: Callable[[Execution], None] | None = None,
+) -> Execution:
+    """Evaluate `params_list` in chunks; `deliver(indices, results)` as each chunk finishes
+    (in completion order). KeyboardInterrupt cancels the pending chunks, stops the pool or
+    closes the client, and propagates; what was delivered stays delivered."""
+    backend = _DaskCluster(cluster) if cluster else _LocalPool(workers)
+    n = len(params_list)
+    size = min(chunk or chunk_size(params_list, backend.workers), max(n, 1))
+    chunks = [list(range(i, min(i + size, n))) for i in range(0, n, size)]
+    info = Execution(backend.where, backend.workers, size, len(chunks))
+    done = 0
+    start = time.perf_counter()
+
+    def counted(indices: list[int], results: list[Result]) -> None:
+        nonlocal done
+        deliver(indices, results)
+        done += len(indices)
+        if progress is not None:
+            progress(done, n)
+
+    if started is not None:
+        started(info)
+    if progress is not None:
+        progress(0, n)
+    aborted = True
+    try:
+        if chunks:
+            backend.run(chunks, params_list, counted)
+        aborted = False
+    finally:
+        backend.close(abort=aborted)
+        info.wall_s = time.perf_counter() - start
+    return info
+
+
+def evaluate(
+    params_list: Sequence[SimParams],
+    workers: int | None = None,
+    cluster: str | None = None,
+    progress: Progress | None = None,
+    chunk: int | None = None,
+) -> list[Result]:
+    """Evaluate runs with the sweep's chunked executor; one result per params, in order.
+
+    Each result is the `sim.metrics.metrics` dict of that run (exactly what `auv-sim run`
+    with the same params gives) or, for a run that faulted, its error text (a str).
+
+    - `workers`: local worker processes (default: every core this process may use);
+    - `cluster`: a Dask scheduler address such as "tcp://10.0.0.5:8786" (then `workers`
+      is ignored; chunks run on the cluster's workers and are retried if one is lost);
+    - `progress(done, total)`: called with the number of runs finished, after each chunk
+      (e.g. a `ConsoleProgress`);
+    - `chunk`: runs per chunk (default: from the estimated cost, see `chunk_size`).
+
+    Ctrl-C (KeyboardInterrupt) stops the workers and propagates. Raises ExecutionError if
+    the cluster cannot be reached.
+    """
+    results: list[Result | None] = [None] * len(params_list)
+
+    def deliver(indices: list[int], chunk_results: list[Result]) -> None:
+        for i, result in zip(indices, chunk_results, strict=True):
+            results[i] = result
+
+    execute(params_list, deliver, workers=workers, cluster=cluster, chunk=chunk, progress=progress)
+    return results  # type: ignore[return-value]
+
+
+# ---------------------------------------------------------------------------------------
+# Progress
+
+
+class ConsoleProgress:
+    """A `progress(done, total)` callback: a rich bar (runs, runs/s, ETA) on a terminal,
+    plain lines every `every_s` seconds otherwise. Use it as a context manager."""
+
+    def __init__(self, label: str = "sweep", stream=None, every_s: float = 5.0):
+        self.label = label
+        self.stream = stream if stream is not None else sys.stderr
+        self.every_s = every_s
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._bar = None
+        self._task = None
+        self._start = time.monotonic()
+        self._last_line = -math.inf
+
+    def __enter__(self) -> ConsoleProgress:
+        self._start = time.monotonic()
+        if self.tty:
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._bar = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("runs"),
+                TextColumn("{task.fields[rate]}"),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
+                TimeElapsedColumn(),
+                console=Console(file=self.stream),
+            )
+            self._bar.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+    def __call__(self, done: int, total: int) -> None:
+        elapsed = time.monotonic() - self._start
+        rate = done / elapsed if elapsed > 0 else 0.0
+        if self._bar is not None:
+            if self._task is None:
+                self._task = self._bar.add_task(self.label, total=total, rate="")
+            self._bar.update(self._task, completed=done, total=total, rate=f"{rate:.2f}/s")
+            return
+        now = time.monotonic()
+        if done < total and done and now - self._last_line < self.every_s:
+            return
+        self._last_line = now
+        eta = (total - done) / rate if rate > 0 else math.inf
+        shown = f"{eta:.0f} s" if math.isfinite(eta) else "-"
+        pct = 100 * done / total if total else 100
+        self.stream.write(
+            f"{self.label}: {done}/{total} runs ({pct:.0f} %), {rate:.2f} runs/s, ETA {shown}\n"
+        )
+        self.stream.flush()
+
+
+# ---------------------------------------------------------------------------------------
+# Sweep files
+
+
+class SweepError(ConfigError):
+    """An invalid sweep file or expanded configuration; `problems` has one line each."""
+
+    def __init__(self, source: str, problems: list[str]):
+        super().__init__(source, problems)
+        self.args = (f"invalid sweep {source}:\n  " + "\n  ".join(problems),)
+
+
+_DISTRIBUTIONS = ("uniform", "log_uniform", "choice")
+
+
+class _RandomSection(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    samples: int = Field(ge=1, le=MAX_CONFIGS, description="configurations drawn")
+    seed: int = Field(0, ge=0, le=2**63 - 1, description="seed of the draws")
+
+
+class _ReportSection(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    metric: str = "range_max_abs_error_m"
+
+
+class _SweepFile(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str | None = None
+    description: str = ""
+    scenario: str = "paper"
+    seeds: int = Field(10, ge=1, le=1_000_000)
+    seed0: int = Field(0, ge=0, le=2**31 - 1)
+    overrides: dict[str, Any] = {}
+    grid: dict[str, Any] = {}
+    random: _RandomSection | None = None
+    report: _ReportSection = _ReportSection()
+
+
+def _schema_problems(error: ValidationError) -> list[str]:
+    lines = []
+    for e in error.errors():
+        where = ".".join(str(part) for part in e["loc"]) or "(top level)"
+        value = e.get("input")
+        shown = repr(value) if not isinstance(value, dict) else "{...}"
+        message = e["msg"]
+        if e["type"] == "extra_forbidden":
+            section = _SweepFile if len(e["loc"]) == 1 else _ReportSection
+            message = "unknown field; allowed: " + ", ".join(section.model_fields)
+        lines.append(f"{where} = {shown}: {message}")
+    return lines
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One swept field: `path` (dotted, optionally with a component index, e.g.
+    "current.v_n[1]"), `kind` ("grid" or "random") and its values (a grid's values, or one
+    draw per random sample)."""
+
+    path: str
+    kind: str
+    values: tuple
+    bounds: tuple = ()  # a random axis's (lo, hi): what is checked against the field's range
+
+    @property
+    def width(self) -> int:
+        first = self.values[0]
+        if isinstance(first, tuple) and all(_is_number(v) for v in first):
+            return len(first)
+        return 0  # one column
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        if self.width:
+            return tuple(f"{self.path}[{i}]" for i in range(self.width))
+        return (self.path,)
+
+    def cells(self, value: Any) -> list[str]:
+        if self.width:
+            return [_cell(v) for v in value]
+        return [_cell(value)]
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _cell(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, int | str):
+        return str(v)
+    return json.dumps(v)
+
+
+@dataclass(frozen=True)
+class Configuration:
+    id: int
+    values: dict[str, Any]  # axis path -> value
+    params: SimParams  # its seed is replaced by each run's
+
+    @property
+    def label(self) -> str:
+        return ", ".join(f"{k}={_short(v)}" for k, v in self.values.items()) or "base"
+
+
+def _short(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, tuple | list):
+        return "[" + ", ".join(_short(x) for x in v) + "]"
+    return str(v)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    run: int  # row of runs.csv: config * len(seeds) + seed index
+    config: int
+    seed: int
+    params: SimParams
+
+
+@dataclass(frozen=True)
+class Sweep:
+    name: str
+    source: str
+    scenario: str
+    axes: tuple[Axis, ...]
+    configs: tuple[Configuration, ...]
+    seeds: tuple[int, ...]
+    metric: str = "range_max_abs_error_m"
+
+    def runs(self) -> list[RunSpec]:
+        """Every run, seed-major (all configurations on seed 0, then seed 1, ...): a sweep
+        stopped early has the same first seeds for every configuration."""
+        n = len(self.seeds)
+        return [
+            RunSpec(c.id * n + k, c.id, seed, dataclasses.replace(c.params, seed=seed))
+            for k, seed in enumerate(self.seeds)
+            for c in self.configs
+        ]
+
+    @property
+    def grid_axes(self) -> tuple[Axis, ...]:
+        return tuple(a for a in self.axes if a.kind == "grid")
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        return tuple(col for a in self.axes for col in a.columns)
+
+    def cells(self, config: Configuration) -> list[str]:
+        return [cell for a in self.axes for cell in a.cells(config.values[a.path])]
+
+
+def _flatten(table: dict[str, Any], data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{"gains": {"k_p": [..]}} and {"gains.k_p": [..]} both -> {"gains.k_p": [..]}: a table
+    is descended into while its path names a section of the scenario (`data`) or nothing
+    known; under a field's name it is that field's value (e.g. a distribution)."""
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict) and _is_section_or_unknown(path, data):
+            out.update(_flatten(value, data, path + "."))
+        else:
+            out[path] = value
+    return out
+
+
+def _is_section_or_unknown(path: str, data: dict[str, Any]) -> bool:
+    node: Any = data
+    for part in _split(path)[0]:
+        if not isinstance(node, dict) or part not in node:
+            return True
+        node = node[part]
+    return isinstance(node, dict)
+
+
+def _split(path: str) -> tuple[list[str], int | None]:
+    """ "current.v_n[1]" -> (["current", "v_n"], 1)."""
+    index = None
+    if path.endswith("]") and "[" in path:
+        path, _, rest = path.partition("[")
+        try:
+            index = int(rest[:-1])
+        except ValueError:
+            index = -1
+    return path.split("."), index
+
+
+def _check_path(path: str, data: dict[str, Any]) -> str | None:
+    """Why `path` is not a field of the scenario, or None."""
+    parts, index = _split(path)
+    node: Any = data
+    for depth, part in enumerate(parts):
+        if not isinstance(node, dict) or part not in node:
+            where = ".".join(parts[:depth]) or "the scenario"
+            allowed = ", ".join(node) if isinstance(node, dict) else ""
+            return f"no field {part!r} in {where}; allowed: {allowed}"
+        node = node[part]
+    if isinstance(node, dict):
+        return f"{'.'.join(parts)} is a section; name one of its fields: {', '.join(node)}"
+    if parts == ["seed"]:
+        return "the seeds come from `seeds` and `seed0` (common to all configurations)"
+    if index is not None and not (isinstance(node, tuple | list) and 0 <= index < len(node)):
+        return f"component [{index}]: {'.'.join(parts)} has no such component"
+    return None
+
+
+def _set(data: dict[str, Any], path: str, value: Any) -> None:
+    parts, index = _split(path)
+    node = data
+    for part in parts[:-1]:
+        node = node[part]
+    if index is None:
+        node[parts[-1]] = value
+    else:
+        vector = list(node[parts[-1]])
+        vector[index] = value
+        node[parts[-1]] = tuple(vector)
+
+
+def _with(data: dict[str, Any], values: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(data)
+    for path, value in values.items():
+        _set(out, path, value)
+    return out
+
+
+def _grid_axis(path: str, spec: Any) -> Axis | str:
+    """A grid axis from a list of values or {linspace = [start, stop, count]}, or the problem."""
+    if isinstance(spec, dict) and set(spec) == {"linspace"}:
+        args = spec["linspace"]
+        if (
+            isinstance(args, list)
+            and len(args) == 3
+            and all(_is_number(v) for v in args)
+            and isinstance(args[2], int)
+            and args[2] >= 1
+        ):
+            values = np.linspace(args[0], args[1], args[2])
+            return Axis(path, "grid", tuple(float(f"{v:.12g}") for v in values))
+        return f"grid.{path} = {spec!r}: linspace takes [start, stop, count]"
+    if not isinstance(spec, list) or not spec:
+        return f"grid.{path} = {spec!r}: a grid axis is a non-empty list of values"
+    return Axis(path, "grid", tuple(_frozen(v) for v in spec))
+
+
+def _frozen(v: Any) -> Any:
+    return tuple(_frozen(x) for x in v) if isinstance(v, list) else v
+
+
+def _random_axis(path: str, spec: Any, samples: int, seed: int, index: int) -> Axis | str:
+    """A random axis: one draw per sample, from its own stream (the sweep seed, the axis's
+    place in the file), so the same file gives the same draws; or the problem."""
+    rule = "a random axis is {uniform = [lo, hi]}, {log_uniform = [lo, hi]} or {choice = [...]}"
+    bad = f"random.{path} = {spec!r}: {rule}"
+    if not (isinstance(spec, dict) and len(spec) == 1 and next(iter(spec)) in _DISTRIBUTIONS):
+        return bad
+    kind, args = next(iter(spec.items()))
+    gen = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
+    if kind == "choice":
+        if not isinstance(args, list) or not args:
+            return bad
+        picks = gen.integers(len(args), size=samples)
+        return Axis(path, "random", tuple(_frozen(args[i]) for i in picks))
+    if not (isinstance(args, list) and len(args) == 2):
+        return bad
+    try:
+        lo, hi = (np.asarray(a, dtype=float) for a in args)
+    except (TypeError, ValueError):
+        return bad
+    if lo.shape != hi.shape or lo.ndim > 1 or not np.all(lo <= hi):
+        return f"random.{path} = {spec!r}: lo and hi need the same shape and lo <= hi"
+    if kind == "log_uniform" and not np.all(lo > 0):
+        return f"random.{path} = {spec!r}: log_uniform needs 0 < lo <= hi"
+    if kind == "log_uniform":
+        draws = np.exp(gen.uniform(np.log(lo), np.log(hi), size=(samples, *lo.shape)))
+    else:
+        draws = gen.uniform(lo, hi, size=(samples, *lo.shape))
+    values = [row.tolist() for row in draws]
+    bounds = (lo.tolist(), hi.tolist())
+    if lo.ndim:
+        return Axis(path, "random", tuple(map(tuple, values)), tuple(map(tuple, bounds)))
+    return Axis(path, "random", tuple(values), bounds)
+
+
+def _read_sweep_file(path: Path) -> dict[str, Any]:
+    from sim.config import _read  # the scenario files' reader: same formats, same errors
+
+    try:
+        return _read(path)
+    except ConfigError as error:
+        raise SweepError(str(path), error.problems) from None
+
+
+def _axis_problems(axes: list[Axis], data: dict[str, Any], source: str) -> list[str]:
+    """Each swept value checked alone against the base: the field, the value and the rule
+    (for a uniform draw its bounds, so every draw is in range)."""
+    problems = []
+    for axis in axes:
+        field = ".".join(_split(axis.path)[0])
+        for note, value in _checks(axis):
+            try:
+                validate(_with(data, {axis.path: value}), source)
+            except ConfigError as error:
+                for p in error.problems:
+                    named = p.startswith((field + " ", field + "."))
+                    shown = "" if named else f"{axis.path} = {_short(value)}: "
+                    problems.append(f"{axis.kind}{note}: {shown}{p}")
+                break
+    return problems
+
+
+def _checks(axis: Axis) -> list[tuple[str, Any]]:
+    """(note, value) to validate for an axis: a grid's values, a draw's bounds or choices."""
+    if axis.kind == "grid":
+        checks = [("", v) for v in axis.values]
+    elif axis.bounds:
+        checks = [(" (the low bound)", axis.bounds[0]), (" (the high bound)", axis.bounds[1])]
+    else:
+        checks = [(" (a choice)", v) for v in axis.values]
+    unique = {repr(c): c for c in checks}
+    return list(unique.values())
+
+
+def load_sweep(
+    path: str | Path,
+    seeds: int | None = None,
+    seed0: int | None = None,
+    duration: float | None = None,
+) -> Sweep:
+    """A sweep file (TOML, JSON or YAML), validated and expanded into configurations.
+
+    `seeds`, `seed0` and `duration` override the file's. Raises SweepError (a ConfigError)
+    naming every bad field, value and rule, or, for an expanded configuration that does not
+    validate, its id, its values and the problem."""
+    path = Path(path)
+    source = str(path)
+    if not path.is_file():
+        raise SweepError(source, ["no such file"])
+    raw = _read_sweep_file(path)
+    try:
+        spec = _SweepFile.model_validate(raw)
+    except ValidationError as error:
+        raise SweepError(source, _schema_problems(error)) from None
+    n_seeds = seeds if seeds is not None else spec.seeds
+    first = seed0 if seed0 is not None else spec.seed0
+    scenario = _base_scenario(spec.scenario, path.parent)
+    data = to_dict(scenario.params)
+    problems: list[str] = []
+    overrides = _flatten(spec.overrides, data)
+    if duration is not None:
+        overrides["duration"] = duration
+    for key in overrides:
+        if why := _check_path(key, data):
+            problems.append(f"overrides.{key}: {why}")
+    axes, axis_problems = _axes(spec, data)
+    problems += axis_problems
+    if first + n_seeds - 1 > 2**31 - 1:
+        problems.append(
+            f"seed0 + seeds - 1 = {first + n_seeds - 1}: above the largest seed 2**31-1"
+        )
+    if problems:
+        raise SweepError(source, problems)
+    data = _with(data, overrides)
+    try:
+        validate(data, source)
+    except ConfigError as error:
+        raise SweepError(source, [f"overrides: {p}" for p in error.problems]) from None
+    if problems := _axis_problems(axes, data, source):
+        raise SweepError(source, problems)
+    configs = _expand(axes, data, source, spec.random.samples if spec.random else 0)
+    metric_choice = spec.report.metric
+    if metric_choice not in report_metrics():
+        allowed = ", ".join(report_metrics())
+        raise SweepError(source, [f"report.metric = {metric_choice!r}: allowed are {allowed}"])
+    return Sweep(
+        name=spec.name or path.stem,
+        source=source,
+        scenario=spec.scenario,
+        axes=tuple(axes),
+        configs=configs,
+        seeds=tuple(range(first, first + n_seeds)),
+        metric=metric_choice,
+    )
+
+
+def report_metrics() -> tuple[str, ...]:
+    """What a heat map and the printed table can show: each metric's median over the seeds,
+    or the fractions of `summary_statistics`."""
+    return (*metric_names(), "within_0.5m_fraction", "converged_fraction")
+
+
+def _base_scenario(name: str, folder: Path):
+    if name in PRESETS:
+        return load(name)
+    candidate = Path(name)
+    if not candidate.is_absolute() and (folder / candidate).is_file():
+        candidate = folder / candidate
+    return load(str(candidate))
+
+
+def _axes(spec: _SweepFile, data: dict[str, Any]) -> tuple[list[Axis], list[str]]:
+    axes: list[Axis] = []
+    problems: list[str] = []
+    grid = _flatten(spec.grid, data)
+    for path, values in grid.items():
+        axis = _check_path(path, data) or _grid_axis(path, values)
+        if isinstance(axis, Axis):
+            axes.append(axis)
+        else:
+            problems.append(axis if axis.startswith("grid.") else f"grid.{path}: {axis}")
+    if spec.random is not None:
+        extra = _flatten(spec.random.model_extra or {}, data)
+        if not extra:
+            problems.append("random: name at least one field to draw, e.g. "
+                            "sensors.sigma_xyz = {uniform = [0.1, 1.0]}")  # fmt: skip
+        for index, (path, dist) in enumerate(extra.items()):
+            axis = _check_path(path, data) or _random_axis(
+                path, dist, spec.random.samples, spec.random.seed, index
+            )
+            if isinstance(axis, Axis):
+                axes.append(axis)
+            else:
+                problems.append(axis if axis.startswith("random.") else f"random.{path}: {axis}")
+    problems += _overlaps([a.path for a in axes])
+    n_configs = math.prod(len(a.values) for a in axes if a.kind == "grid") * (
+        spec.random.samples if spec.random else 1
+    )
+    if n_configs > MAX_CONFIGS:
+        problems.append(f"{n_configs} configurations: at most {MAX_CONFIGS}")
+    return axes, problems
+
+
+def _overlaps(paths: list[str]) -> list[str]:
+    problems = []
+    for a, b in itertools.combinations(paths, 2):
+        (field_a, index_a), (field_b, index_b) = _split(a), _split(b)
+        if field_a == field_b and (index_a is None or index_b is None or index_a == index_b):
+            problems.append(f"{a} and {b}: the same field is swept twice")
+    return problems
+
+
+def _expand(axes: list[Axis], data: dict[str, Any], source: str, samples: int):
+    grid = [a for a in axes if a.kind == "grid"]
+    random = [a for a in axes if a.kind == "random"]
+    configs: list[Configuration] = []
+    problems: list[str] = []
+    failing = 0
+    points = itertools.product(*(range(len(a.values)) for a in grid))
+    for point in points:
+        for sample in range(samples or 1):
+            values = {a.path: a.values[i] for a, i in zip(grid, point, strict=True)}
+            values.update({a.path: a.values[sample] for a in random})
+            values = {a.path: values[a.path] for a in axes}  # file order
+            config = Configuration(len(configs), values, None)  # type: ignore[arg-type]
+            try:
+                params = validate(_with(data, values), source)
+            except ConfigError as error:
+                failing += 1
+                if failing <= 10:
+                    problems += [f"configuration {config.id} ({config.label}): {p}"
+                                 for p in error.problems]  # fmt: skip
+                params = None
+            configs.append(dataclasses.replace(config, params=params))
+    if problems:
+        if failing > 10:
+            problems.append(f"... {failing - 10} more configurations fail")
+        raise SweepError(source, problems)
+    return tuple(configs)
+
+
+def monte_carlo(scenario: str, runs: int, seed0: int = 0, duration: float | None = None) -> Sweep:
+    """The Monte Carlo of one scenario (a preset or a scenario file): seeds seed0.. seed0+runs-1."""
+    base = load(scenario)
+    data = to_dict(base.params)
+    if duration is not None:
+        data["duration"] = duration
+    params = validate(data, "--duration")
+    if runs < 1 or seed0 < 0 or seed0 + runs - 1 > 2**31 - 1:
+        raise SweepError("--runs/--seed0", [f"--runs {runs} --seed0 {seed0}: seeds must be in "
+                                            "0..2**31-1 and --runs at least 1"])  # fmt: skip
+    return Sweep(
+        name=base.name,
+        source=scenario,
+        scenario=scenario,
+        axes=(),
+        configs=(Configuration(0, {}, params),),
+        seeds=tuple(range(seed0, seed0 + runs)),
+    )
+
+
+# ---------------------------------------------------------------------------------------
+# runs.csv
+
+
+class RunsTable:
+    """runs.csv: rows appended and flushed as chunks finish; `finish()` rewrites the file
+    sorted by run (atomically), so a finished sweep's file does not depend on timing."""
+
+    def __init__(self, path: Path, sweep: Sweep):
+        self.path = path
+        self.sweep = sweep
+        self.metrics = metric_names()
+        self.header = ["run", "config", "seed", *sweep.columns, *self.metrics, "error"]
+        self.rows: dict[int, tuple[RunSpec, Result]] = {}
+        self._file = path.open("w", newline="", encoding="utf-8")
+        self._csv = csv.writer(self._file)
+        self._csv.writerow(self.header)
+        self._file.flush()
+
+    def line(self, spec: RunSpec, result: Result) -> list[str]:
+        config = self.sweep.configs[spec.config]
+        if isinstance(result, str):
+            figures, error = [""] * len(self.metrics), result
+        else:
+            figures, error = [_cell(float(result.get(m, math.nan))) for m in self.metrics], ""
+        return [str(spec.run), str(spec.config), str(spec.seed), *self.sweep.cells(config),
+                *figures, error]  # fmt: skip
+
+    def add(self, pairs: Iterable[tuple[RunSpec, Result]]) -> None:
+        for spec, result in pairs:
+            self.rows[spec.run] = (spec, result)
+            self._csv.writerow(self.line(spec, result))
+        self._file.flush()
+
+    def finish(self) -> None:
+        if not self._file.closed:
+            self._file.close()
+        buffer = io.StringIO()
+        writer = csv.writer(buffer)
+        writer.writerow(self.header)
+        for run_index in sorted(self.rows):
+            writer.writerow(self.line(*self.rows[run_index]))
+        write_atomic(self.path, buffer.getvalue().encode())
+
+    def by_config(self) -> dict[int, list[Result]]:
+        """Finished results per configuration, in seed order."""
+        out: dict[int, list[Result]] = {c.id: [] for c in self.sweep.configs}
+        for run_index in sorted(self.rows):
+            spec, result = self.rows[run_index]
+            out[spec.config].append(result)
+        return out
+
+
+# ---------------------------------------------------------------------------------------
+# The command
+
+
+def add_arguments(p) -> None:
+    """The `sweep` subcommand's arguments (sim/cli.py wires them in)."""
+    p.add_argument("file", nargs="?", help="a sweep file (TOML/JSON/YAML); see README")
+    p.add_argument("--scenario", help="Monte Carlo of a preset or scenario file (no sweep file)")
+    p.add_argument("--runs", type=int, help="seeds per configuration (overrides the file's)")
+    p.add_argument("--seed0", type=int, help="first seed (default 0, or the file's)")
+    p.add_argument("--duration", type=float, help="seconds (overrides the scenario)")
+    p.add_argument("--out", default="sweep", help="output directory (default: sweep)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
+    where.add_argument("--cluster", metavar="ADDRESS", help="Dask scheduler, tcp://HOST:8786")
+    p.add_argument("--chunk", type=int, help="runs per chunk (default: about 2 s of work)")
+    p.add_argument("--metric", help="metric of the heat map and table (default: the file's, "
+                                     "else range_max_abs_error_m)")  # fmt: skip
+    p.add_argument("--no-plot", action="store_true", help="skip sweep.png")
+
+
+def _sweep_from(args) -> Sweep:
+    if (args.file is None) == (args.scenario is None):
+        raise SweepError("arguments", ["give either a sweep FILE or --scenario (not both)"])
+    for flag in ("runs", "workers", "chunk"):
+        value = getattr(args, flag)
+        if value is not None and value < 1:
+            raise SweepError("arguments", [f"--{flag} = {value}: must be at least 1"])
+    if args.file is not None:
+        sweep = load_sweep(args.file, args.runs, args.seed0, args.duration)
+    else:
+        sweep = monte_carlo(args.scenario, args.runs or 100, args.seed0 or 0, args.duration)
+    if args.metric is not None:
+        if args.metric not in report_metrics():
+            allowed = ", ".join(report_metrics())
+            raise SweepError("--metric", [f"--metric {args.metric}: allowed are {allowed}"])
+        sweep = dataclasses.replace(sweep, metric=args.metric)
+    return sweep
+
+
+class _Terminated(KeyboardInterrupt):
+    pass
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise _Terminated()
+
+
+def command(args) -> int:
+    """`auv-sim sweep`: 0 when every run finished (faulted runs included), 130 after Ctrl-C
+    (143 after SIGTERM), with the finished runs kept and summarised."""
+    sweep = _sweep_from(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    specs = sweep.runs()
+    print(f"sweep {sweep.name}: {len(sweep.configs)} configuration(s) x {len(sweep.seeds)} "
+          f"seed(s) = {len(specs)} runs of {sweep.configs[0].params.duration:g} s")  # fmt: skip
+    table = RunsTable(out / "runs.csv", sweep)
+    info: Execution | None = None
+
+    def started(execution: Execution) -> None:
+        nonlocal info
+        info = execution
+        print(f"  on {execution.where}, {execution.chunks} chunk(s) of {execution.chunk} run(s);"
+              f" engine: {ENGINE}", flush=True)  # fmt: skip
+
+    def deliver(indices: list[int], results: list[Result]) -> None:
+        table.add((specs[i], r) for i, r in zip(indices, results, strict=True))
+
+    status = 0
+    start = time.perf_counter()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        with ConsoleProgress(f"sweep {sweep.name}") as progress:
+            execute([s.params for s in specs], deliver, workers=args.workers,
+                    cluster=args.cluster, chunk=args.chunk, progress=progress,
+                    started=started)  # fmt: skip
+    except ExecutionError as error:
+        print(f"auv-sim: {error}", file=sys.stderr)
+        status = 2
+    except KeyboardInterrupt as stop:
+        status = 143 if isinstance(stop, _Terminated) else 130
+        print(f"\nauv-sim: stopped; keeping the {len(table.rows)} finished runs", file=sys.stderr)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        table.finish()
+    _finish(sweep, table, out, info, time.perf_counter() - start, status, args.no_plot)
+    return status
+
+
+def _finish(sweep, table, out, info, wall, status, no_plot) -> None:
+    from sim import sweep_report
+
+    results = table.by_config()
+    sweep_report.write_summary(out / "summary.csv", sweep, results)
+    meta = {
+        "name": sweep.name,
+        "source": sweep.source,
+        "scenario": sweep.scenario,
+        "seeds": [sweep.seeds[0], sweep.seeds[-1]],
+        "configs": [{"id": c.id, **c.values} for c in sweep.configs],
+        "runs": len(sweep.configs) * len(sweep.seeds),
+        "runs_finished": len(table.rows),
+        "runs_faulted": sum(isinstance(r, str) for _, r in table.rows.values()),
+        "engine": ENGINE,
+        "executor": dataclasses.asdict(info) if info else None,
+        "wall_time_s": wall,
+        "status": {0: "complete", 130: "interrupted", 143: "terminated"}.get(status, "failed"),
+    }
+    write_atomic(out / "sweep.json", (json.dumps(meta, indent=2, default=str) + "\n").encode())
+    written = [out / "runs.csv", out / "summary.csv", out / "sweep.json"]
+    if not no_plot and table.rows:
+        sweep_report.write_figure(out / "sweep.png", sweep, results)
+        written.append(out / "sweep.png")
+    sweep_report.print_table(sweep, results)
+    if info is not None and table.rows:
+        print(f"  {len(table.rows)} runs in {wall:.1f} s ({len(table.rows) / wall:.2f} runs/s)")
+    print("wrote " + ", ".join(str(p) for p in written))

@@ -1,0 +1,324 @@
+"""Summaries of a sweep: per-configuration statistics, summary.csv, sweep.png, a table.
+
+`summary_statistics(results)` is the reduction of one configuration's runs that
+`auv-sim sweep` writes to summary.csv, and what `auv-sim tune` or the console can call on
+the results of `sim.sweep.evaluate` for one gain set.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from sim.log import write_atomic
+
+if TYPE_CHECKING:
+    from sim.sweep import Result, Sweep
+
+BAND_M = 0.5  # the paper's r_safe +- 0.5 m
+RANGE_ERROR = "range_max_abs_error_m"
+STATISTICS = ("median", "p5", "p95", "worst")
+
+
+def _percentile(ordered: list[float], q: float) -> float:
+    """Linear-interpolated percentile of sorted values that may end in +inf."""
+    h = (len(ordered) - 1) * q / 100.0
+    i = math.floor(h)
+    fraction = h - i
+    if fraction == 0.0:
+        return ordered[i]
+    a, b = ordered[i], ordered[i + 1]
+    return math.inf if math.isinf(b) else a + (b - a) * fraction
+
+
+def _worst(name: str, values: list[float], r_safes: list[float]) -> float:
+    if name == "range_mean_m":  # the mean range farthest from r_safe
+        return max(zip(values, r_safes, strict=True), key=lambda vr: abs(vr[0] - vr[1]))[0]
+    return max(values)
+
+
+def within_band(result: Result, band_m: float = BAND_M) -> bool:
+    """A run that converged and then kept |range - r_safe| <= band_m at every sample."""
+    if isinstance(result, str):
+        return False
+    error = result.get(RANGE_ERROR, math.nan)
+    return math.isfinite(result.get("convergence_time_s", math.nan)) and error <= band_m
+
+
+def summary_statistics(results: Sequence[Result], band_m: float = BAND_M) -> dict[str, float]:
+    """One configuration's runs (metrics dicts, or error strings of faulted runs) reduced to:
+
+    - `runs`, `errors` (faulted runs);
+    - `converged_fraction`: runs whose range came within 0.25 m of r_safe, over all runs;
+    - `within_0.5m_fraction`: runs that converged and then kept the range within
+      r_safe +- band_m (range_max_abs_error_m <= band_m), over all runs (a faulted run
+      counts as outside);
+    - for each metric `m`: `m_median`, `m_p5`, `m_p95` (linear percentiles) and `m_worst`
+      (the largest value, since the metrics are errors, times and fractions; for
+      range_mean_m the value farthest from r_safe), over the runs that did not fault.
+      A convergence time that never came counts as +inf (so `convergence_time_s_worst`
+      is inf if any run never converged); the other figures that are undefined for a run
+      that never converged (nan) are left out of that metric's statistics.
+      A statistic with no run to take it from is nan.
+    """
+    good = [r for r in results if not isinstance(r, str)]
+    n = len(results)
+    out: dict[str, float] = {
+        "runs": float(n),
+        "errors": float(n - len(good)),
+        "converged_fraction": (
+            sum(math.isfinite(r.get("convergence_time_s", math.nan)) for r in good) / n
+            if n
+            else math.nan
+        ),
+        "within_0.5m_fraction" if band_m == BAND_M else f"within_{band_m:g}m_fraction": (
+            sum(within_band(r, band_m) for r in good) / n if n else math.nan
+        ),
+    }
+    names = list(good[0]) if good else []
+    for name in names:
+        pairs = [(r.get(name, math.nan), r.get("r_safe_m", math.nan)) for r in good]
+        if name == "convergence_time_s":
+            pairs = [(math.inf if math.isnan(v) else v, rs) for v, rs in pairs]
+        pairs = [(v, rs) for v, rs in pairs if not math.isnan(v)]
+        values = sorted(v for v, _ in pairs)
+        if not values:
+            out.update({f"{name}_{s}": math.nan for s in STATISTICS})
+            continue
+        out[f"{name}_median"] = _percentile(values, 50)
+        out[f"{name}_p5"] = _percentile(values, 5)
+        out[f"{name}_p95"] = _percentile(values, 95)
+        out[f"{name}_worst"] = _worst(name, [v for v, _ in pairs], [rs for _, rs in pairs])
+    return out
+
+
+def summary_columns(metric_names: Sequence[str]) -> list[str]:
+    fixed = ["runs", "errors", "converged_fraction", "within_0.5m_fraction"]
+    return fixed + [f"{m}_{s}" for m in metric_names for s in STATISTICS]
+
+
+def _fmt(v: float) -> str:
+    if isinstance(v, float) and v.is_integer() and abs(v) < 1e15:
+        return str(int(v))
+    return repr(float(v))
+
+
+def write_summary(path: Path, sweep: Sweep, results: dict[int, list[Result]]) -> None:
+    """summary.csv: one row per configuration (its id, the swept values, the statistics)."""
+    from sim.sweep import metric_names
+
+    columns = summary_columns(metric_names())
+    buffer = io.StringIO()
+    writer = csv.writer(buffer)
+    writer.writerow(["config", *sweep.columns, *columns])
+    for config in sweep.configs:
+        stats = summary_statistics(results.get(config.id, []))
+        cells = [_fmt(stats.get(c, math.nan)) for c in columns]
+        writer.writerow([str(config.id), *sweep.cells(config), *cells])
+    write_atomic(path, buffer.getvalue().encode())
+
+
+def metric_value(stats: dict[str, float], metric: str) -> float:
+    """What the heat map and the table show for `metric`: a fraction as is, else its median."""
+    return stats.get(metric, stats.get(f"{metric}_median", math.nan))
+
+
+def print_table(sweep: Sweep, results: dict[int, list[Result]], limit: int = 20) -> None:
+    """The configurations on stdout, best first by the sweep's metric (all if few)."""
+    metric = sweep.metric
+    rows = []
+    for config in sweep.configs:
+        stats = summary_statistics(results.get(config.id, []))
+        rows.append((config, stats))
+    higher_better = metric.endswith("_fraction") and metric != "thruster_saturation_fraction"
+    if len(rows) > limit:
+
+        def key(row):
+            v = metric_value(row[1], metric)
+            return (math.isnan(v), -v if higher_better else v)
+
+        rows = sorted(rows, key=key)[:limit]
+        print(f"\n  the {limit} best of {len(sweep.configs)} configurations by {metric}:")
+    shown = metric if metric.endswith("_fraction") else f"{metric} median/p95/worst"
+    print(f"\n  {'config':>6s} {'runs':>5s} {'errors':>6s} {'within 0.5 m':>12s}  {shown}")
+    for config, stats in rows:
+        if metric.endswith("_fraction") and metric in stats:
+            figures = f"{stats[metric]:.3f}"
+        else:
+            figures = "/".join(
+                f"{stats.get(f'{metric}_{s}', math.nan):.3f}" for s in ("median", "p95", "worst")
+            )
+        print(
+            f"  {config.id:6d} {stats['runs']:5.0f} {stats['errors']:6.0f} "
+            f"{stats['within_0.5m_fraction']:12.3f}  {figures}   {config.label}"
+        )
+
+
+def _range_errors(results: Sequence[Result]) -> np.ndarray:
+    """Range max error per run; inf for a run that faulted or never converged."""
+    values = [
+        math.inf
+        if isinstance(r, str) or not math.isfinite(r.get(RANGE_ERROR, math.nan))
+        else r[RANGE_ERROR]
+        for r in results
+    ]
+    return np.asarray(values, dtype=float)
+
+
+def write_figure(path: Path, sweep: Sweep, results: dict[int, list[Result]]) -> None:
+    """sweep.png: the range max error per configuration (box plot), its CDF per
+    configuration, and, for a 2-D grid, a heat map of the sweep's metric (for a 1-D grid its
+    median and p5-p95 against the axis; for random draws, each run against each drawn
+    scalar)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [_box, _cdf, *_axis_panels(sweep)]
+    rows = math.ceil(len(panels) / 2)
+    fig, axes = plt.subplots(rows, 2, figsize=(13, 4.6 * rows), squeeze=False,
+                             constrained_layout=True)  # fmt: skip
+    n_runs = sum(len(v) for v in results.values())
+    fig.suptitle(f"{sweep.name}: {len(sweep.configs)} configuration(s), {n_runs} runs")
+    for ax, panel in zip(axes.flat, panels, strict=False):
+        panel(ax, sweep, results)
+    for ax in list(axes.flat)[len(panels) :]:
+        ax.set_visible(False)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    plt.close(fig)
+    write_atomic(path, buffer.getvalue())
+
+
+def _box(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
+    configs = sweep.configs[:40]
+    data = [_range_errors(results.get(c.id, [])) for c in configs]
+    data = [d[np.isfinite(d)] for d in data]
+    ax.boxplot([d if d.size else [np.nan] for d in data], whis=(5, 95), showfliers=True)
+    ax.set_xticks(range(1, len(configs) + 1), [str(c.id) for c in configs],
+                  rotation=90 if len(configs) > 15 else 0)  # fmt: skip
+    ax.axhline(BAND_M, color="g", ls="--", lw=1, label="0.5 m")
+    ax.set_xlabel("configuration" + (" (first 40)" if len(sweep.configs) > 40 else ""))
+    ax.set_ylabel("m")
+    ax.set_title("Range max |error| after convergence (whiskers p5-p95)")
+    ax.legend(loc="upper right")
+
+
+def _cdf(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
+    configs = sweep.configs
+    cmap = matplotlib_cmap()
+    label = len(configs) <= 10
+    for i, config in enumerate(configs):
+        errors = np.sort(_range_errors(results.get(config.id, [])))
+        if not errors.size:
+            continue
+        finite = errors[np.isfinite(errors)]
+        y = np.arange(1, finite.size + 1) / errors.size
+        color = cmap(i / max(len(configs) - 1, 1))
+        ax.step(finite, y, where="post", color=color, lw=1.2 if label else 0.6,
+                label=f"{config.id}: {config.label}" if label else None)  # fmt: skip
+    ax.axvline(BAND_M, color="g", ls="--", lw=1)
+    ax.set_xlabel("range max |error| after convergence, m")
+    ax.set_ylabel("fraction of runs")
+    ax.set_ylim(0, 1.02)
+    ax.set_title("CDF per configuration (faulted or never converged: never reached)")
+    if label:
+        ax.legend(fontsize=7, loc="lower right")
+
+
+def matplotlib_cmap():
+    import matplotlib
+
+    return matplotlib.colormaps["viridis"]
+
+
+def _scalar_grid_axes(sweep: Sweep):
+    return [
+        a
+        for a in sweep.grid_axes
+        if not a.width and all(isinstance(v, int | float) for v in a.values)
+    ]
+
+
+def _axis_panels(sweep: Sweep) -> list:
+    random_axes = [a for a in sweep.axes if a.kind == "random"]
+    grid = _scalar_grid_axes(sweep)
+    if not random_axes and len(grid) == 2 and len(sweep.grid_axes) == 2:
+        return [_heatmap]
+    if not random_axes and len(grid) == 1 and len(sweep.grid_axes) == 1:
+        return [_scan]
+    scalars = [(a, i) for a in random_axes for i in (range(a.width) if a.width else [None])]
+    scalars = [(a, i) for a, i in scalars if _numeric(a, i)]
+    return [_scatter_panel(a, i) for a, i in scalars[:4]]
+
+
+def _numeric(axis, index) -> bool:
+    values = [v[index] if index is not None else v for v in axis.values]
+    return all(isinstance(v, int | float) for v in values) and len(set(values)) > 1
+
+
+def _heatmap(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
+    ax_x, ax_y = _scalar_grid_axes(sweep)
+    xs, ys = list(ax_x.values), list(ax_y.values)
+    grid = np.full((len(ys), len(xs)), np.nan)
+    for config in sweep.configs:
+        stats = summary_statistics(results.get(config.id, []))
+        i, j = ys.index(config.values[ax_y.path]), xs.index(config.values[ax_x.path])
+        grid[i, j] = metric_value(stats, sweep.metric)
+    image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis_r")
+    ax.figure.colorbar(image, ax=ax)
+    ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
+    ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
+    ax.set_xlabel(ax_x.path)
+    ax.set_ylabel(ax_y.path)
+    for (i, j), v in np.ndenumerate(grid):
+        if math.isfinite(v):
+            ax.text(j, i, f"{v:.3g}", ha="center", va="center", color="w", fontsize=8)
+    what = sweep.metric if sweep.metric.endswith("_fraction") else f"{sweep.metric}, median"
+    ax.set_title(f"{what} over the seeds")
+
+
+def _scan(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
+    (axis,) = _scalar_grid_axes(sweep)
+    x, mid, lo, hi = [], [], [], []
+    for config in sweep.configs:
+        stats = summary_statistics(results.get(config.id, []))
+        x.append(config.values[axis.path])
+        mid.append(metric_value(stats, sweep.metric))
+        lo.append(stats.get(f"{sweep.metric}_p5", math.nan))
+        hi.append(stats.get(f"{sweep.metric}_p95", math.nan))
+    ax.plot(x, mid, "o-", label="median" if not sweep.metric.endswith("_fraction") else None)
+    if not all(math.isnan(v) for v in lo):
+        ax.fill_between(x, lo, hi, alpha=0.2, label="p5 - p95")
+        ax.legend()
+    ax.set_xlabel(axis.path)
+    ax.set_title(f"{sweep.metric} over the seeds")
+
+
+def _scatter_panel(axis, index):
+    def panel(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
+        metric = sweep.metric if not sweep.metric.endswith("_fraction") else RANGE_ERROR
+        xs, ys = [], []
+        for config in sweep.configs:
+            value = config.values[axis.path]
+            x = value[index] if index is not None else value
+            for r in results.get(config.id, []):
+                if not isinstance(r, str):
+                    xs.append(x)
+                    ys.append(r.get(metric, math.nan))
+        ax.plot(xs, ys, ".", alpha=0.6)
+        if metric == RANGE_ERROR:
+            ax.axhline(BAND_M, color="g", ls="--", lw=1)
+        name = axis.path if index is None else f"{axis.path}[{index}]"
+        ax.set_xlabel(name)
+        ax.set_ylabel(metric)
+        ax.set_title(f"{metric} per run against {name}")
+
+    return panel

@@ -1,0 +1,299 @@
+"""`auv-sim sweep`: sweep files, expansion, common seeds, the executor, outputs, Ctrl-C."""
+
+import csv
+import io
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sim.cli import main
+from sim.config import preset, to_dict, validate
+from sim.sweep import (
+    ConsoleProgress,
+    SweepError,
+    chunk_size,
+    evaluate,
+    evaluate_chunk,
+    load_sweep,
+    metric_names,
+)
+from sim.sweep_report import summary_statistics
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_monte_carlo_gives_the_numbers_of_auv_sim_run(tmp_path, capsys):
+    """Seeds 3..5 of the paper preset: each runs.csv row equals metrics.json of `auv-sim run
+    --seed S` (3 chunks on 2 worker processes)."""
+    out = tmp_path / "mc"
+    args = ["sweep", "--scenario", "paper", "--runs", "3", "--seed0", "3", "--duration", "40"]
+    assert main([*args, "--workers", "2", "--chunk", "1", "--out", str(out)]) == 0
+    rows = _rows(out / "runs.csv")
+    assert [(r["run"], r["config"], r["seed"]) for r in rows] == [
+        ("0", "0", "3"),
+        ("1", "0", "4"),
+        ("2", "0", "5"),
+    ]
+    assert list(rows[0])[3:-1] == list(metric_names()) and list(rows[0])[-1] == "error"
+    for row in rows:
+        single = tmp_path / f"run{row['seed']}"
+        argv = ["run", "--duration", "40", "--seed", row["seed"], "--no-report", "--out"]
+        assert main([*argv, str(single)]) == 0
+        expected = json.loads((single / "metrics.json").read_text())
+        assert row["error"] == ""
+        for name in metric_names():
+            want = expected[name]
+            got = float(row[name])
+            if want is None:
+                assert math.isnan(got), name
+            else:
+                assert got == pytest.approx(want, rel=1e-9, abs=1e-12), name
+    summary = _rows(out / "summary.csv")
+    assert len(summary) == 1 and summary[0]["runs"] == "3" and summary[0]["errors"] == "0"
+    assert (out / "sweep.png").stat().st_size > 10_000
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["status"] == "complete" and meta["executor"]["chunks"] == 3
+
+
+GRID = """
+name = "grid"
+scenario = "paper"
+seeds = 3
+seed0 = 7
+[overrides]
+duration = 5
+[grid]
+gains.k_p = [0.2, 0.3]
+"current.v_n[1]" = {linspace = [0.0, 0.2, 3]}
+"""
+
+
+def test_a_grid_expands_with_seeds_common_to_every_configuration(tmp_path):
+    sweep = load_sweep(_write(tmp_path, GRID))
+    assert len(sweep.configs) == 6 and sweep.seeds == (7, 8, 9)
+    assert sweep.columns == ("gains.k_p", "current.v_n[1]")
+    assert [c.values["current.v_n[1]"] for c in sweep.configs[:3]] == [0.0, 0.1, 0.2]
+    assert sweep.configs[4].params.gains.k_p == 0.3
+    assert sweep.configs[4].params.current.v_n == (0.15, 0.1, 0.0)
+    runs = sweep.runs()
+    assert [(r.config, r.seed) for r in runs[:7]] == [(c, 7) for c in range(6)] + [(0, 8)]
+    assert sorted(r.run for r in runs) == list(range(18))
+    for r in runs:  # each run is the configuration's params with the scenario seed s
+        data = to_dict(sweep.configs[r.config].params)
+        assert r.params == validate({**data, "seed": r.seed}) and r.run == r.config * 3 + (
+            r.seed - 7
+        )
+
+
+def test_random_draws_are_reproducible_and_inside_their_box(tmp_path):
+    text = """
+seeds = 2
+[random]
+samples = 50
+seed = 4
+current.v_n = { uniform = [[0.0, -0.4, 0.0], [0.4, 0.4, 0.0]] }
+sensors.sigma_xyz = { uniform = [0.1, 1.0] }
+gains.k_p = { log_uniform = [0.1, 1.0] }
+sensors.usbl_model = { choice = ["paper", "realistic"] }
+"""
+    a = load_sweep(_write(tmp_path, text))
+    b = load_sweep(_write(tmp_path, text, "again.toml"))
+    assert [c.values for c in a.configs] == [c.values for c in b.configs]
+    other = load_sweep(_write(tmp_path, text.replace("seed = 4", "seed = 5"), "o.toml"))
+    assert [c.values for c in other.configs] != [c.values for c in a.configs]
+    v = [c.params.current.v_n for c in a.configs]
+    assert all(0 <= x <= 0.4 and -0.4 <= y <= 0.4 and z == 0 for x, y, z in v)
+    assert all(0.1 <= c.params.sensors.sigma_xyz <= 1.0 for c in a.configs)
+    assert {c.params.sensors.usbl_model for c in a.configs} == {"paper", "realistic"}
+    assert a.columns[:3] == ("current.v_n[0]", "current.v_n[1]", "current.v_n[2]")
+
+
+def test_yaml_and_json_sweep_files_read_the_same(tmp_path):
+    yaml_text = "seeds: 2\noverrides: {duration: 5}\ngrid:\n  gains.k_p: [0.2, 0.3]\n"
+    json_text = '{"seeds": 2, "overrides": {"duration": 5}, "grid": {"gains": {"k_p": [0.2, 0.3]}}}'
+    a = load_sweep(_write(tmp_path, yaml_text, "s.yaml"))
+    b = load_sweep(_write(tmp_path, json_text, "s.json"))
+    assert [c.params for c in a.configs] == [c.params for c in b.configs]
+
+
+@pytest.mark.parametrize(
+    "text,expected",
+    [
+        ("seeds = 0\n", "seeds = 0: Input should be greater than or equal to 1"),
+        ('colour = "red"\n', "colour = 'red': unknown field; allowed: name, description"),
+        ("[grid]\ngains.k_p = [0.2, 99]\n", "grid: gains.k_p = 99: Input should be less than or"),
+        ("[grid]\ngains.k_pp = [1]\n", "grid.gains.k_pp: no field 'k_pp' in gains; allowed:"),
+        ("[grid]\nseed = [1, 2]\n", "grid.seed: the seeds come from `seeds` and `seed0`"),
+        (
+            "[random]\nsamples = 5\nsensors.sigma_xyz = {uniform = [0.1, 12]}\n",
+            "random (the high bound): sensors.sigma_xyz = 12.0: Input should be less than or",
+        ),
+        (
+            "[random]\nsamples = 5\ncurrent.v_n = {normal = [0, 1]}\n",
+            "random.current.v_n = {'normal': [0, 1]}: a random axis is {uniform",
+        ),
+        (
+            '[grid]\n"current.v_n[1]" = [0.1, 4]\n',
+            "grid: current.v_n.1 = 4: Input should be less than or equal to 3",
+        ),
+        (
+            "[grid]\ndiver.depth_max = [10, 30]\n",
+            "the diver's start depth p0_n[2] = 20.0 m is outside depth_min..depth_max",
+        ),
+        ('scenario = "nope.toml"\n', "no preset or file named"),
+        ("[overrides]\ngains.k_p = -1\n", "overrides: gains.k_p = -1: Input should be greater"),
+        ('[report]\nmetric = "speed"\n', "report.metric = 'speed': allowed are duration_s"),
+    ],
+)
+def test_bad_sweep_files_name_the_field_value_and_rule(tmp_path, capsys, text, expected):
+    path = _write(tmp_path, text)
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert expected in err and "Traceback" not in err
+    assert not (tmp_path / "out" / "runs.csv").exists()  # nothing started
+
+
+def test_every_expanded_configuration_is_validated(tmp_path):
+    # each value alone is valid, but a start at 35 m with depth_max 30 m is not
+    text = "[grid]\ndiver.p0_n = [[5, 5, 20], [5, 5, 35]]\ndiver.depth_max = [40, 30]\n"
+    with pytest.raises(SweepError) as error:
+        load_sweep(_write(tmp_path, text))
+    (problem,) = error.value.problems
+    assert problem.startswith("configuration 3 (diver.p0_n=[5, 5, 35], diver.depth_max=30): ")
+    assert "p0_n[2] = 35" in problem
+
+
+def test_a_faulted_run_is_a_row_with_its_error_and_vector_axes_one_column_each(tmp_path):
+    good = [13.7, 0.0, 33.0, 0.0, 0.8, 0.0]
+    text = f"seeds = 2\n[overrides]\ndt = 0.05\nduration = 3\n[grid]\nvehicle.d_lin = [{good}, "
+    text += "[1e4, 1e4, 1e4, 1e4, 1e4, 1e4]]\n"
+    out = tmp_path / "out"
+    assert main(["sweep", str(_write(tmp_path, text)), "--workers", "1", "--out", str(out)]) == 0
+    rows = _rows(out / "runs.csv")
+    assert [r["vehicle.d_lin[2]"] for r in rows] == ["33.0", "33.0", "10000.0", "10000.0"]
+    assert [r["error"] == "" for r in rows] == [True, True, False, False]
+    assert "numerical fault" in rows[2]["error"] and rows[2]["range_rmse_m"] == ""
+    summary = _rows(out / "summary.csv")
+    assert [s["errors"] for s in summary] == ["0", "2"]
+    assert summary[1]["within_0.5m_fraction"] == "0"
+
+
+def test_evaluate_returns_results_in_order_as_evaluate_chunk_does():
+    base = to_dict(preset("paper").params)
+    params = [validate({**base, "duration": 2.0, "seed": s}) for s in (5, 1, 3)]
+    bad = validate({**base, "duration": 2.0, "dt": 0.05, "vehicle": {"d_quad": [1e4] * 6}})
+    seen = []
+    results = evaluate([*params, bad], workers=2, chunk=1, progress=lambda d, n: seen.append(d))
+    assert json.dumps(results[:3]) == json.dumps(evaluate_chunk(params))  # nan == nan
+    assert isinstance(results[3], str) and "numerical fault" in results[3]
+    assert seen[0] == 0 and seen[-1] == 4 and seen == sorted(seen)
+
+
+def test_summary_statistics_percentiles_worst_and_the_fraction_within_half_a_metre():
+    def run(error, converged=10.0, mean=4.1):
+        return {
+            "r_safe_m": 4.0,
+            "convergence_time_s": converged,
+            "range_mean_m": mean,
+            "range_max_abs_error_m": error,
+        }
+
+    results = [run(0.1 * k, mean=4.0 + 0.01 * k) for k in range(1, 11)]  # 0.1 .. 1.0 m
+    results += [run(math.nan, converged=math.nan, mean=math.nan), "t = 1 s: numerical fault"]
+    stats = summary_statistics(results)
+    assert stats["runs"] == 12 and stats["errors"] == 1
+    assert stats["within_0.5m_fraction"] == pytest.approx(5 / 12)
+    assert stats["converged_fraction"] == pytest.approx(10 / 12)
+    assert stats["range_max_abs_error_m_median"] == pytest.approx(0.55)
+    assert stats["range_max_abs_error_m_p5"] == pytest.approx(0.145)
+    assert stats["range_max_abs_error_m_p95"] == pytest.approx(0.955)
+    assert stats["range_max_abs_error_m_worst"] == pytest.approx(1.0)
+    assert stats["convergence_time_s_worst"] == math.inf  # one run never converged
+    assert stats["convergence_time_s_median"] == 10.0
+    assert stats["range_mean_m_worst"] == pytest.approx(4.1)
+    assert math.isnan(summary_statistics([])["within_0.5m_fraction"])
+
+
+def test_chunks_hold_about_two_seconds_of_work_and_balance_the_workers():
+    base = to_dict(preset("paper").params)
+    long_runs = [validate({**base, "duration": 200.0})] * 1000  # about 2 s each
+    short_runs = [validate({**base, "duration": 5.0})] * 1000  # about 0.05 s each
+    assert chunk_size(long_runs, 2) == 1
+    assert chunk_size(short_runs, 2) == 40
+    assert chunk_size(short_runs[:40], 2) == 20  # 1 s, not fewer than 2 chunks per worker
+    assert chunk_size(short_runs[:10], 2) == 20
+
+
+def test_progress_without_a_terminal_prints_plain_lines():
+    stream = io.StringIO()
+    with ConsoleProgress("sweep t", stream=stream, every_s=3600) as progress:
+        for done in (0, 5, 10):
+            progress(done, 10)
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 2  # the first and the last; the middle one is within every_s
+    assert lines[-1].startswith("sweep t: 10/10 runs (100 %)") and "runs/s, ETA 0 s" in lines[-1]
+
+
+def test_the_example_sweep_files_are_valid():
+    for name in ("sweep_kp_lambda.toml", "sweep_current_usbl.toml"):
+        sweep = load_sweep(ROOT / "examples" / name)
+        assert len(sweep.configs) in (9, 200)
+
+
+def test_ctrl_c_keeps_the_finished_runs_and_writes_their_summary(tmp_path):
+    """SIGINT to the whole process group, as a terminal sends it: exit 130, the finished rows
+    kept (runs.csv sorted), summary and png written, every worker process gone."""
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "sim.cli", "sweep", "--scenario", "paper", "--runs", "200",
+            "--duration", "3", "--workers", "2", "--chunk", "2", "--out", str(out)]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(argv, cwd=ROOT, env=env, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            rows = (out / "runs.csv").read_text().count("\n") if (out / "runs.csv").exists() else 0
+            if rows >= 5 or proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    assert "stopped; keeping the" in err and "Traceback" not in err
+    rows = _rows(out / "runs.csv")
+    assert 4 <= len(rows) < 200
+    assert [int(r["run"]) for r in rows] == sorted(int(r["run"]) for r in rows)
+    summary = _rows(out / "summary.csv")
+    assert summary[0]["runs"] == str(len(rows))
+    assert (out / "sweep.png").exists()
+    assert json.loads((out / "sweep.json").read_text())["status"] == "interrupted"
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:  # the workers and the forkserver have exited too
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        pytest.fail("processes of the sweep are still running after it exited")
