@@ -58,6 +58,7 @@ MIN_CHUNK_S = 1.0
 CHUNKS_PER_WORKER = 4  # fewer and larger chunks only when each would be under MIN_CHUNK_S
 RETRIES = 2  # resubmissions of a chunk whose worker died (Dask: retries= of submit)
 MAX_CONFIGS = 100_000
+CONNECT_TIMEOUT_S = 20  # to reach a Dask scheduler
 
 
 # ---------------------------------------------------------------------------------------
@@ -187,7 +188,7 @@ class _DaskCluster:
 
         self.address = address
         try:
-            self.client = Client(address, timeout="20s", set_as_default=False)
+            self.client = Client(address, timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False)
         except (OSError, TimeoutError) as error:
             raise ExecutionError(f"cannot reach the Dask scheduler at {address}: {error}") from None
         info = self.client.scheduler_info()
@@ -210,7 +211,7 @@ class _DaskCluster:
             )
             futures[future] = c
         self._futures = list(futures)
-        for future in dask_completed(self._futures):
+        for future in dask_completed(self._futures, loop=self.client.loop):
             c = futures[future]
             if future.status == "finished":
                 results = future.result()
@@ -268,12 +269,12 @@ def execute(
         if progress is not None:
             progress(done, n)
 
-    if started is not None:
-        started(info)
-    if progress is not None:
-        progress(0, n)
     aborted = True
     try:
+        if started is not None:
+            started(info)
+        if progress is not None:
+            progress(0, n)
         if chunks:
             backend.run(chunks, params_list, counted)
         aborted = False
@@ -896,7 +897,7 @@ class RunsTable:
         self.header = ["run", "config", "seed", *sweep.columns, *self.metrics, "error"]
         self.rows: dict[int, tuple[RunSpec, Result]] = {}
         self._file = path.open("w", newline="", encoding="utf-8")
-        self._csv = csv.writer(self._file)
+        self._csv = csv.writer(self._file, lineterminator="\n")
         self._csv.writerow(self.header)
         self._file.flush()
 
@@ -919,7 +920,7 @@ class RunsTable:
         if not self._file.closed:
             self._file.close()
         buffer = io.StringIO()
-        writer = csv.writer(buffer)
+        writer = csv.writer(buffer, lineterminator="\n")
         writer.writerow(self.header)
         for run_index in sorted(self.rows):
             writer.writerow(self.line(*self.rows[run_index]))
@@ -987,16 +988,17 @@ def command(args) -> int:
     (143 after SIGTERM), with the finished runs kept and summarised."""
     sweep = _sweep_from(args)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     specs = sweep.runs()
     print(f"sweep {sweep.name}: {len(sweep.configs)} configuration(s) x {len(sweep.seeds)} "
           f"seed(s) = {len(specs)} runs of {sweep.configs[0].params.duration:g} s")  # fmt: skip
-    table = RunsTable(out / "runs.csv", sweep)
+    table: RunsTable | None = None
     info: Execution | None = None
 
-    def started(execution: Execution) -> None:
-        nonlocal info
+    def started(execution: Execution) -> None:  # connected: the outputs start now
+        nonlocal info, table
         info = execution
+        out.mkdir(parents=True, exist_ok=True)
+        table = RunsTable(out / "runs.csv", sweep)
         print(f"  on {execution.where}, {execution.chunks} chunk(s) of {execution.chunk} run(s);"
               f" engine: {ENGINE}", flush=True)  # fmt: skip
 
@@ -1013,14 +1015,17 @@ def command(args) -> int:
                     started=started)  # fmt: skip
     except ExecutionError as error:
         print(f"auv-sim: {error}", file=sys.stderr)
-        status = 2
+        return 2
     except KeyboardInterrupt as stop:
         status = 143 if isinstance(stop, _Terminated) else 130
-        print(f"\nauv-sim: stopped; keeping the {len(table.rows)} finished runs", file=sys.stderr)
+        kept = len(table.rows) if table else 0
+        print(f"\nauv-sim: stopped; keeping the {kept} finished runs", file=sys.stderr)
     finally:
         signal.signal(signal.SIGTERM, previous)
-        table.finish()
-    _finish(sweep, table, out, info, time.perf_counter() - start, status, args.no_plot)
+        if table is not None:
+            table.finish()
+    if table is not None:
+        _finish(sweep, table, out, info, time.perf_counter() - start, status, args.no_plot)
     return status
 
 

@@ -115,7 +115,7 @@ def write_summary(path: Path, sweep: Sweep, results: dict[int, list[Result]]) ->
 
     columns = summary_columns(metric_names())
     buffer = io.StringIO()
-    writer = csv.writer(buffer)
+    writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(["config", *sweep.columns, *columns])
     for config in sweep.configs:
         stats = summary_statistics(results.get(config.id, []))

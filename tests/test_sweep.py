@@ -26,7 +26,7 @@ from sim.sweep import (
 )
 from sim.sweep_report import summary_statistics
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).absolute().parents[1]
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
