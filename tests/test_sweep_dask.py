@@ -6,6 +6,7 @@ The scheduler and the workers are the `dask` command of this venv, started here 
 end, with timeouts, whatever the test did.
 """
 
+import json
 import os
 import signal
 import socket
@@ -37,29 +38,42 @@ def _free_port() -> int:
 class LoopbackCluster:
     def __init__(self, folder: Path):
         self.folder = folder
-        self.address = f"tcp://127.0.0.1:{_free_port()}"
+        self.address = ""
         self.processes: list[subprocess.Popen] = []
         self.env = {**os.environ, "PYTHONPATH": str(ROOT)}
 
     def _start(self, name: str, *args: str) -> subprocess.Popen:
         log = (self.folder / f"{name}.log").open("w")
         process = subprocess.Popen(
-            [DASK, *args], cwd=self.folder, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+            [DASK, *args, "--no-dashboard", "--dashboard-address", "127.0.0.1:0"],
+            cwd=self.folder, env=self.env, stdout=log, stderr=subprocess.STDOUT,
             start_new_session=True,
         )  # fmt: skip
         self.processes.append(process)
         return process
 
     def start_scheduler(self) -> None:
-        port = self.address.rsplit(":", 1)[1]
-        self._start("scheduler", "scheduler", "--host", "127.0.0.1", "--port", port,
-                    "--no-dashboard", "--no-show")  # fmt: skip
+        """On a port the OS picks (no race for a free port), read from the scheduler file;
+        its HTTP server (which --no-dashboard alone leaves on 0.0.0.0:8787) on loopback."""
+        info = self.folder / "scheduler.json"
+        self._start("scheduler", "scheduler", "--host", "127.0.0.1", "--port", "0",
+                    "--scheduler-file", str(info), "--no-show")  # fmt: skip
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while not self.address:
+            try:
+                self.address = json.loads(info.read_text())["address"]
+            except (OSError, ValueError, KeyError):
+                if time.monotonic() > deadline:
+                    pytest.fail("the Dask scheduler did not start: " + self._logs())
+                time.sleep(0.1)
 
     def start_worker(self, name: str) -> subprocess.Popen:
         return self._start(name, "worker", self.address, "--name", name, "--nthreads", "1",
-                           "--no-nanny",
-                           "--host", "127.0.0.1", "--no-dashboard", "--death-timeout", "60",
+                           "--no-nanny", "--host", "127.0.0.1", "--death-timeout", "60",
                            "--local-directory", str(self.folder / name))  # fmt: skip
+
+    def _logs(self) -> str:
+        return str({p.name: p.read_text()[-2000:] for p in self.folder.glob("*.log")})
 
     def wait_for_workers(self, n: int) -> None:
         from distributed import Client
@@ -68,8 +82,7 @@ class LoopbackCluster:
         with Client(self.address, timeout=f"{START_TIMEOUT_S}s", set_as_default=False) as client:
             while len(client.scheduler_info()["workers"]) < n:
                 if time.monotonic() > deadline:
-                    logs = {p.name: p.read_text()[-2000:] for p in self.folder.glob("*.log")}
-                    pytest.fail(f"{n} Dask workers did not register: {logs}")
+                    pytest.fail(f"{n} Dask workers did not register: {self._logs()}")
                 time.sleep(0.2)
 
     def stop(self) -> None:
