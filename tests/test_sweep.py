@@ -297,3 +297,11 @@ def test_ctrl_c_keeps_the_finished_runs_and_writes_their_summary(tmp_path):
         time.sleep(0.1)
     else:
         pytest.fail("processes of the sweep are still running after it exited")
+
+
+def test_the_readme_sweep_file_is_valid(tmp_path):
+    section = (ROOT / "README.md").read_text().split("## Monte Carlo and sweeps")[1]
+    text = section.split("```toml\n")[1].split("```")[0]
+    sweep = load_sweep(_write(tmp_path, text))
+    assert len(sweep.configs) == 9 * 50 and len(sweep.seeds) == 20
+    assert sweep.columns[:2] == ("gains.k_p", "gains.lambda_p")
