@@ -136,7 +136,7 @@ def print_table(sweep: Sweep, results: dict[int, list[Result]], limit: int = 20)
     for config in sweep.configs:
         stats = summary_statistics(results.get(config.id, []))
         rows.append((config, stats))
-    higher_better = metric.endswith("_fraction") and metric != "thruster_saturation_fraction"
+    higher_better = _higher_is_better(metric)
     if len(rows) > limit:
 
         def key(row):
@@ -160,6 +160,10 @@ def print_table(sweep: Sweep, results: dict[int, list[Result]], limit: int = 20)
         )
 
 
+def _higher_is_better(metric: str) -> bool:
+    return metric in ("within_0.5m_fraction", "converged_fraction")
+
+
 def _range_errors(results: Sequence[Result]) -> np.ndarray:
     """Range max error per run; inf for a run that faulted or never converged."""
     values = [
@@ -181,7 +185,7 @@ def write_figure(path: Path, sweep: Sweep, results: dict[int, list[Result]]) -> 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = [_box, _cdf, *_axis_panels(sweep)]
+    panels = [_box, _cdf, _within, *_axis_panels(sweep)]
     rows = math.ceil(len(panels) / 2)
     fig, axes = plt.subplots(rows, 2, figsize=(13, 4.6 * rows), squeeze=False,
                              constrained_layout=True)  # fmt: skip
@@ -211,6 +215,19 @@ def _box(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
     ax.legend(loc="upper right")
 
 
+def _within(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
+    configs = sweep.configs[:40]
+    fractions = [summary_statistics(results.get(c.id, []))["within_0.5m_fraction"]
+                 for c in configs]  # fmt: skip
+    ax.bar(range(len(configs)), fractions, color="tab:green")
+    ax.set_xticks(range(len(configs)), [str(c.id) for c in configs],
+                  rotation=90 if len(configs) > 15 else 0)  # fmt: skip
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("configuration" + (" (first 40)" if len(sweep.configs) > 40 else ""))
+    ax.set_ylabel("fraction of runs")
+    ax.set_title("Converged and then within r_safe ± 0.5 m")
+
+
 def _cdf(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
     configs = sweep.configs
     cmap = matplotlib_cmap()
@@ -220,9 +237,12 @@ def _cdf(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
         if not errors.size:
             continue
         finite = errors[np.isfinite(errors)]
-        y = np.arange(1, finite.size + 1) / errors.size
+        if not finite.size:
+            continue
+        x = np.concatenate(([finite[0]], finite))
+        y = np.arange(finite.size + 1) / errors.size  # from 0 at the first value
         color = cmap(i / max(len(configs) - 1, 1))
-        ax.step(finite, y, where="post", color=color, lw=1.2 if label else 0.6,
+        ax.step(x, y, where="post", color=color, lw=1.2 if label else 0.6,
                 label=f"{config.id}: {config.label}" if label else None)  # fmt: skip
     ax.axvline(BAND_M, color="g", ls="--", lw=1)
     ax.set_xlabel("range max |error| after convergence, m")
@@ -272,7 +292,8 @@ def _heatmap(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
         stats = summary_statistics(results.get(config.id, []))
         i, j = ys.index(config.values[ax_y.path]), xs.index(config.values[ax_x.path])
         grid[i, j] = metric_value(stats, sweep.metric)
-    image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis_r")
+    cmap = "viridis" if _higher_is_better(sweep.metric) else "viridis_r"  # yellow is good
+    image = ax.imshow(grid, origin="lower", aspect="auto", cmap=cmap)
     ax.figure.colorbar(image, ax=ax)
     ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
     ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
@@ -280,7 +301,9 @@ def _heatmap(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
     ax.set_ylabel(ax_y.path)
     for (i, j), v in np.ndenumerate(grid):
         if math.isfinite(v):
-            ax.text(j, i, f"{v:.3g}", ha="center", va="center", color="w", fontsize=8)
+            light = image.cmap(image.norm(v))[:3]
+            color = "k" if sum(light) > 1.5 else "w"
+            ax.text(j, i, f"{v:.3g}", ha="center", va="center", color=color, fontsize=9)
     what = sweep.metric if sweep.metric.endswith("_fraction") else f"{sweep.metric}, median"
     ax.set_title(f"{what} over the seeds")
 
