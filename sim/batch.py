@@ -41,6 +41,10 @@ from sim.streams import Source
 _BLOCK = streams.BLOCK
 _P1 = np.array([1, 2, 0])  # cyclic permutations for the cross products
 _P2 = np.array([2, 0, 1])
+_YXX, _ZZY, _XXY, _YZZ, _ZYX = (np.array(i) for i in ([1, 0, 0], [2, 2, 1], [0, 0, 1], [1, 2, 2],
+                                                       [2, 1, 0]))  # fmt: skip
+_DIAG, _PLUS, _MINUS = np.array([0, 4, 8]), np.array([3, 2, 7]), np.array([1, 6, 5])
+_I3, _J3 = np.arange(3), np.arange(3, 6)
 _FOLLOW = POSITION_MODES.index(PositionMode.FOLLOW)
 _HEADING = {m.value: HEADING_MODES.index(m) for m in HEADING_MODES}
 _MOTION = {DiverMotion.CONSTANT: 0, DiverMotion.WANDER: 1, DiverMotion.SCRIPTED: 2}
@@ -84,12 +88,16 @@ _METRIC_COLUMNS = (
 
 
 class _Batch:
-    """Named arrays with the run on the last axis; `take` keeps some runs."""
+    """Named arrays with the run on the last axis (except those named in `shared`); `take`
+    keeps some runs."""
+
+    shared: tuple[str, ...] = ()
 
     def take(self, idx: np.ndarray):
         new = object.__new__(type(self))
         for name, value in vars(self).items():
-            setattr(new, name, value[..., idx] if isinstance(value, np.ndarray) else value)
+            per_run = isinstance(value, np.ndarray) and name not in self.shared
+            setattr(new, name, value[..., idx] if per_run else value)
         new.refresh()
         return new
 
@@ -104,6 +112,8 @@ def _rows(values) -> np.ndarray:
 
 class _Consts(_Batch):
     """Per-run parameters, precomputed exactly as the scalar code computes them."""
+
+    shared = ("alloc", "alloc_pinv")
 
     def __init__(self, ps: list[SimParams]):
         f = np.array
@@ -223,6 +233,8 @@ class _Consts(_Batch):
     def refresh(self) -> None:
         """Which variants some run of the batch needs."""
         self.n = len(self.run)
+        self.min_steps = int(self.n_steps.min()) if self.n else 0
+        self.log_every_varies = bool(np.any(self.log_every != self.log_every[:1]))
         self.any_realistic = bool(self.realistic.any())
         self.dvl_noisy = self.dvl_sigma > 0.0
         self.any_dvl = bool(self.dvl_noisy.any())
@@ -344,15 +356,23 @@ def _quat_to_rot(q: np.ndarray) -> np.ndarray:
     """(3, 3, B) R_nb of unit quaternions (4, B), the formulas of sim.frames.quat_to_rot."""
     w, v = q[0], q[1:4]
     sq = v * v
-    diag = 1 - 2 * (sq[[1, 0, 0]] + sq[[2, 2, 1]])  # r00, r11, r22
-    cross = v[[0, 0, 1]] * v[[1, 2, 2]]  # xy, xz, yz
-    wv = w * v[[2, 1, 0]]  # wz, wy, wx
+    diag = 1 - 2 * (sq[_YXX] + sq[_ZZY])  # r00, r11, r22
+    cross = v[_XXY] * v[_YZZ]  # xy, xz, yz
+    wv = w * v[_ZYX]  # wz, wy, wx
     plus, minus = 2 * (cross + wv), 2 * (cross - wv)
     R = np.empty((9, q.shape[1]))
-    R[[0, 4, 8]] = diag
-    R[[3, 2, 7]] = plus  # r10, r02, r21
-    R[[1, 6, 5]] = minus  # r01, r20, r12
+    R[_DIAG] = diag
+    R[_PLUS] = plus  # r10, r02, r21
+    R[_MINUS] = minus  # r01, r20, r12
     return R.reshape(3, 3, -1)
+
+
+def _stack(*rows: np.ndarray, axis: int = 0) -> np.ndarray:
+    """np.stack of equal-shaped rows, without its overhead."""
+    out = np.empty((len(rows), *rows[0].shape))
+    for i, row in enumerate(rows):
+        out[i] = row
+    return out if axis == 0 else np.moveaxis(out, 0, axis)
 
 
 def _rt(R: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -462,7 +482,7 @@ def _realistic_ping(c, runs, t, x, R, diver_p, d):
     az_m = np.arctan2(d_b[1], d_b[0]) + sigma_angle * noise[1]
     el_m = elevation + sigma_angle * noise[2]
     ce = np.cos(el_m)
-    d_m = r_m * np.stack((ce * np.cos(az_m), ce * np.sin(az_m), np.sin(el_m)))
+    d_m = r_m * _stack(ce * np.cos(az_m), ce * np.sin(az_m), np.sin(el_m))
     return p_auv + _r(Rr, d_m), t + delay, lost
 
 
@@ -582,8 +602,8 @@ def _path_reference(c: _Consts, s: _State, p_hat: np.ndarray, v_hat: np.ndarray)
     gamma_dot_d = (dy * v_hat[0] - dx * v_hat[1]) / (rho2 + c.r_reg2)
     zero = np.zeros_like(rho2)
     cg, sg = np.cos(s.gamma), np.sin(s.gamma)
-    p_t = np.stack((c.r_safe * cg, c.r_safe * sg, zero))
-    dp = np.stack((-c.r_safe * sg, c.r_safe * cg, zero))
+    p_t = _stack(c.r_safe * cg, c.r_safe * sg, zero)
+    dp = _stack(-c.r_safe * sg, c.r_safe * cg, zero)
     p_d = p_hat + p_t + s.offset  # (11), R_t = I
     v_ff = v_hat + dp * gamma_dot_d + s.offset_rate  # (12)
     gamma_tilde = _wrap(s.gamma - gamma_d)  # (15a)
@@ -648,7 +668,7 @@ def _attitude_error(c: _Consts, R: np.ndarray, psi_ref: np.ndarray):
     """R_e = R_v^T R_d with R_d = rot_z(psi_ref), eq. (21); V_Theta, eq. (23)/(26)."""
     cs, sn = np.cos(psi_ref), np.sin(psi_ref)
     R0, R1 = R[0], R[1]  # rows: R_e[:, 0] = R0 c + R1 s, R_e[:, 1] = -R0 s + R1 c
-    R_e = np.stack((R0 * cs + R1 * sn, R0 * -sn + R1 * cs, R[2]), axis=1)
+    R_e = _stack(R0 * cs + R1 * sn, R0 * -sn + R1 * cs, R[2], axis=1)
     q = c.qqt
     v_theta = q[0] * (1.0 - R_e[0, 0]) + q[1] * (1.0 - R_e[1, 1]) + q[2] * (1.0 - R_e[2, 2])
     return R_e, v_theta
@@ -658,11 +678,11 @@ def _attitude_loop(c: _Consts, R_e: np.ndarray) -> np.ndarray:
     """omega_d = K_omega S^{-1}(R_e Q Q^T - Q Q^T R_e^T), eq. (25) / (34)."""
     q0, q1, q2 = c.qqt
     k = c.k_omega
-    return np.stack((
+    return _stack(
         k * (R_e[2, 1] * q1 - R_e[1, 2] * q2),
         k * (R_e[0, 2] * q2 - R_e[2, 0] * q0),
         k * (R_e[1, 0] * q0 - R_e[0, 1] * q1),
-    ))  # fmt: skip
+    )  # fmt: skip
 
 
 def _filtered_rate(c: _Consts, s: _State, k: int, nu_d: np.ndarray) -> np.ndarray:
@@ -681,8 +701,8 @@ def _inner_loop(c: _Consts, nu_d, nu_r_hat, R, nu_d_dot) -> np.ndarray:
     dx, dy, dz = R[2]
     ax, ay, az = c.n_arm
     net = c.n_net
-    g = np.stack((-net * dx, -net * dy, -net * dz, az * dy - ay * dz, ax * dz - az * dx,
-                  ay * dx - ax * dy))  # fmt: skip
+    g = _stack(-net * dx, -net * dy, -net * dz, az * dy - ay * dz, ax * dz - az * dx,
+               ay * dx - ax * dy)  # fmt: skip
     tau = (
         c.neg_kd_m * e_d
         + (c.nd_lin + c.nd_quad * np.abs(nu_r_hat)) * nu_d
@@ -751,7 +771,7 @@ def _step_diver(c: _Consts, s: _State, k: int, t: np.ndarray) -> None:
     p = s.diver_p + v * c.dt
     out = ~((c.depth_min <= p[2]) & (p[2] <= c.depth_max))
     p[2] = np.where(out, np.minimum(np.maximum(p[2], c.depth_min), c.depth_max), p[2])
-    v = np.stack((v[0], v[1], np.where(out, 0.0, v[2])))
+    v = _stack(v[0], v[1], np.where(out, 0.0, v[2]))
     a = s.diver_a
     if c.any_wander:
         p, v, a = (
@@ -790,10 +810,13 @@ def _step_current(c: _Consts, s: _State, k: int) -> None:
 # --- one step, and the whole batch ----------------------------------------------------------
 
 
-def _faulty(x: np.ndarray) -> np.ndarray:
-    """(B,) True where sim.loop._fault finds a fault in x (13, B): not finite, or too fast."""
-    with np.errstate(invalid="ignore"):
-        return ~(np.abs(x[7:13]).max(axis=0) <= _MAX_SPEED) | ~np.isfinite(x[:7]).all(axis=0)
+def _faulty(x: np.ndarray) -> np.ndarray | None:
+    """(B,) True where sim.loop._fault finds a fault in x (13, B) (not finite, or too fast);
+    None when no run has one (the common case, two reductions)."""
+    speeds = np.abs(x[7:13])
+    if speeds.max() <= _MAX_SPEED and math.isfinite(x[:7].sum()):
+        return None
+    return ~(speeds.max(axis=0) <= _MAX_SPEED) | ~np.isfinite(x[:7]).all(axis=0)
 
 
 def _step(c: _Consts, s: _State, k: int, log: bool) -> tuple[np.ndarray, dict | None]:
@@ -852,13 +875,12 @@ def _signals(c: _Consts, s: _State, o: dict) -> dict[str, np.ndarray]:
     theta = -np.arcsin(np.minimum(np.maximum(R[2, 0], -1.0), 1.0))  # frames.euler_zyx
     dt = t - s.tr_t
     P = s.tr_P
-    d, cpv = P[[0, 1, 2], [0, 1, 2]], P[[0, 1, 2], [3, 4, 5]]
-    dv = P[[3, 4, 5], [3, 4, 5]]
+    d, cpv, dv = P[_I3, _I3], P[_I3, _J3], P[_J3, _J3]
     var_p = d + 2.0 * dt * cpv + dt * dt * dv + c.q * dt**4 / 4.0  # covariance_diag_at
     var_v = dv + c.q * dt * dt
     gamma_d = s.gamma - ref.gamma_tilde
-    p_d_site = o["p_hat"] + np.stack(
-        (c.r_safe * np.cos(gamma_d), c.r_safe * np.sin(gamma_d), np.zeros_like(gamma_d))
+    p_d_site = o["p_hat"] + _stack(
+        c.r_safe * np.cos(gamma_d), c.r_safe * np.sin(gamma_d), np.zeros_like(gamma_d)
     )
     if not s.all_follow:
         p_d_site = np.where(s.follow, p_d_site, s.goal)
@@ -924,8 +946,8 @@ class _Store:
         if missing:
             raise KeyError(f"sim.batch computes no signal for the log columns {missing}")
         rows = np.stack([np.broadcast_to(signals[name], (c.n,)) for name in self.columns])
-        runs = c.run[mask]
-        self.data[runs, k // c.log_every[mask]] = rows[:, mask].T
+        mask = np.broadcast_to(mask, (c.n,))
+        self.data[c.run[mask], k // c.log_every[mask]] = rows[:, mask].T
 
     def log(self, run: int, n: int) -> Log:
         if self.columns == COLUMNS:
@@ -946,27 +968,32 @@ def _simulate(ps: list[SimParams], columns: tuple[str, ...]) -> list[BatchRun]:
     store = _Store.of(c, columns)
     results: list[BatchRun | None] = [None] * len(ps)
     k = 0
-    while c.n:
-        counts = (s.n_accepted, s.n_rejected, s.n_missed)
-        log_mask = k % c.log_every == 0
-        x_next, signals = _step(c, s, k, bool(log_mask.any()))
-        if signals is not None:
-            store.record(c, k, signals, log_mask)
-        bad = _faulty(x_next)
-        ended = k + 1 >= c.n_steps
-        done = np.flatnonzero(bad | ended) if bad.any() or ended.any() else ()
-        for j in done:
-            run = int(c.run[j])
-            if bad[j]:
-                text = f"t = {float(k * c.dt[j]):.2f} s: {_fault(x_next[:, j])}"
-                n_acc, n_rej, n_miss = (int(a[j]) for a in counts)
-                results[run] = BatchRun(None, text, n_acc, n_rej, n_miss)
-            else:
-                n_rows = -(-int(c.n_steps[j]) // int(c.log_every[j]))
-                results[run] = BatchRun(store.log(run, n_rows), None, int(s.n_accepted[j]),
-                                        int(s.n_rejected[j]), int(s.n_missed[j]))  # fmt: skip
-        if len(done):
-            keep = np.setdiff1d(np.arange(c.n), done)
-            c, s = c.take(keep), s.take(keep)
-        k += 1
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # as float code: silent
+        while c.n:
+            c, s, k = _advance(c, s, k, store, results)
     return results  # type: ignore[return-value]
+
+
+def _advance(c: _Consts, s: _State, k: int, store: _Store, results: list):
+    """Step k of every run; the runs that end or fault leave the batch with their result."""
+    counts = (s.n_accepted, s.n_rejected, s.n_missed)  # before this step's fixes
+    log_mask = k % c.log_every == 0 if c.log_every_varies else k % c.log_every[0] == 0
+    x_next, signals = _step(c, s, k, bool(np.any(log_mask)))
+    if signals is not None:
+        store.record(c, k, signals, log_mask)
+    bad = _faulty(x_next)
+    if bad is None and k + 1 < c.min_steps:
+        return c, s, k + 1
+    ended = k + 1 >= c.n_steps
+    bad = np.zeros(c.n, bool) if bad is None else bad
+    done = np.flatnonzero(bad | ended)
+    for j in done:
+        if bad[j]:  # the runner raises after logging the step, with the state before it
+            text = f"t = {float(k * c.dt[j]):.2f} s: {_fault(x_next[:, j])}"
+            results[c.run[j]] = BatchRun(None, text, *(int(a[j]) for a in counts))
+        else:
+            n_rows = -(-int(c.n_steps[j]) // int(c.log_every[j]))
+            totals = (int(a[j]) for a in (s.n_accepted, s.n_rejected, s.n_missed))
+            results[c.run[j]] = BatchRun(store.log(int(c.run[j]), n_rows), None, *totals)
+    keep = np.setdiff1d(np.arange(c.n), done)
+    return c.take(keep), s.take(keep), k + 1

@@ -1,0 +1,108 @@
+"""Throughput of the batch engine (sim.batch) on the paper scenario, against the scalar runner.
+
+    .venv/bin/python bench/bench_batch.py            # 200 s runs: about 2 minutes
+    .venv/bin/python bench/bench_batch.py --quick    # 20 s runs, fewer of them
+
+Each measurement runs in a fresh (spawned) process, so its peak RSS (ru_maxrss) is its own;
+"idle" is such a process after the imports. B = 1, 10 and 100 are timed in CPU seconds of
+that process (the machine is shared); B = 1000 is two processes of 500 side by side and is
+timed in wall seconds, start to the last result. Runs/s are for runs of --duration seconds
+(dt 0.01 s). The engine is the one the sweeps use: `batch_metrics` (the metrics of each run;
+`run_batch` also keeps every run's full log, LOG_MB_PER_RUN below per 200 s run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import resource
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+
+LOG_MB_PER_RUN = 20001 // 10 * 83 * 8 / 1e6  # rows x columns x 8 bytes of a 200 s log
+
+
+def _params(n: int, first_seed: int, duration: float):
+    from sim.config import preset
+
+    paper = preset("paper").params
+    return [replace(paper, seed=first_seed + i, duration=duration) for i in range(n)]
+
+
+def _peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+
+
+def idle() -> float:
+    import sim.batch  # noqa: F401
+
+    return _peak_mb()
+
+
+def batch_job(n: int, first_seed: int, duration: float) -> tuple[float, float, float, int]:
+    """(CPU s, wall s, peak RSS MB, faulted runs) of batch_metrics over n runs."""
+    from sim.batch import batch_metrics
+
+    params = _params(n, first_seed, duration)
+    cpu, wall = time.process_time(), time.perf_counter()
+    figures = batch_metrics(params)
+    cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+    return cpu, wall, _peak_mb(), sum(isinstance(f, str) for f in figures)
+
+
+def scalar_job(n: int, duration: float) -> tuple[float, float]:
+    """(CPU s, peak RSS MB) of sim.runner.run + metrics over n runs, one after the other."""
+    from sim.metrics import metrics
+    from sim.runner import run
+
+    cpu = time.process_time()
+    for p in _params(n, 0, duration):
+        metrics(run(p), p)
+    return time.process_time() - cpu, _peak_mb()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="20 s runs, B up to 1000 still")
+    parser.add_argument("--duration", type=float, help="s per run (default 200, quick 20)")
+    args = parser.parse_args()
+    duration = args.duration or (20.0 if args.quick else 200.0)
+    spawn = multiprocessing.get_context("spawn")
+
+    def fresh(fn, *a):
+        with ProcessPoolExecutor(1, mp_context=spawn) as pool:
+            return pool.submit(fn, *a).result()
+
+    print(f"paper scenario, {duration:g} s runs at dt = 0.01 s ({round(duration / 0.01)} steps)")
+    print(f"idle worker (imports only): peak RSS {fresh(idle):.0f} MB")
+    n_scalar = 1 if args.quick else 2
+    cpu, peak = fresh(scalar_job, n_scalar, duration)
+    scalar_rate = n_scalar / cpu
+    print(f"scalar sim.runner.run: {scalar_rate:7.2f} runs/s (CPU), peak RSS {peak:.0f} MB")
+    print(f"{'B':>6} {'runs/s':>9} {'x scalar':>9} {'CPU s':>8} {'peak RSS MB':>12}")
+    for b in (1, 10, 100):
+        cpu, _, peak, faults = fresh(batch_job, b, 0, duration)
+        print(f"{b:6d} {b / cpu:9.2f} {b / cpu / scalar_rate:9.1f} {cpu:8.2f} {peak:12.0f}")
+        assert not faults
+    with ProcessPoolExecutor(2, mp_context=spawn) as pool:
+        pool.submit(idle).result()  # both workers up before the clock starts
+        pool.submit(idle).result()
+        wall = time.perf_counter()
+        jobs = [pool.submit(batch_job, 500, seed, duration) for seed in (0, 500)]
+        results = [job.result() for job in jobs]
+        wall = time.perf_counter() - wall
+    cpu = sum(r[0] for r in results)
+    peak = max(r[2] for r in results)
+    print(f"{1000:6d} {1000 / wall:9.2f} {1000 / wall / scalar_rate:9.1f} {cpu:8.2f} {peak:12.0f}"
+          "  (2 processes x 500, wall time; peak RSS per process)")  # fmt: skip
+    print(
+        f"1000 runs: {wall:.1f} s wall, {cpu:.1f} s CPU in the two processes"
+        f" ({[f'{r[1]:.1f}' for r in results]} s wall each)"
+    )
+    print(f"run_batch also keeps full logs: {LOG_MB_PER_RUN * duration / 200:.2f} MB per run")
+    assert not any(r[3] for r in results)
+
+
+if __name__ == "__main__":
+    main()
