@@ -355,6 +355,7 @@ class ConsoleProgress:
                 TextColumn("{task.fields[rate]}"),
                 TextColumn("ETA"),
                 TimeRemainingColumn(),
+                TextColumn("elapsed"),
                 TimeElapsedColumn(),
                 console=Console(file=self.stream),
             )
@@ -371,7 +372,7 @@ class ConsoleProgress:
         if self._bar is not None:
             if self._task is None:
                 self._task = self._bar.add_task(self.label, total=total, rate="")
-            self._bar.update(self._task, completed=done, total=total, rate=f"{rate:.2f}/s")
+            self._bar.update(self._task, completed=done, total=total, rate=f"{rate:.2f} runs/s")
             return
         now = time.monotonic()
         if done < total and done and now - self._last_line < self.every_s:
@@ -890,25 +891,30 @@ class RunsTable:
     """runs.csv: rows appended and flushed as chunks finish; `finish()` rewrites the file
     sorted by run (atomically), so a finished sweep's file does not depend on timing."""
 
-    def __init__(self, path: Path, sweep: Sweep):
+    def __init__(self, path: Path, sweep: Sweep, kept: dict[int, tuple[RunSpec, Result]]):
+        """`kept`: the runs of an earlier runs.csv (--resume), written first."""
         self.path = path
         self.sweep = sweep
         self.metrics = metric_names()
-        self.header = ["run", "config", "seed", *sweep.columns, *self.metrics, "error"]
+        self.header = runs_header(sweep)
         self.rows: dict[int, tuple[RunSpec, Result]] = {}
         self._file = path.open("w", newline="", encoding="utf-8")
         self._csv = csv.writer(self._file, lineterminator="\n")
         self._csv.writerow(self.header)
-        self._file.flush()
+        self.add(kept[run] for run in sorted(kept))
+
+    @staticmethod
+    def key_cells(sweep: Sweep, spec: RunSpec) -> list[str]:
+        """The cells that name a run: run, config, seed and the configuration's values."""
+        config = sweep.configs[spec.config]
+        return [str(spec.run), str(spec.config), str(spec.seed), *sweep.cells(config)]
 
     def line(self, spec: RunSpec, result: Result) -> list[str]:
-        config = self.sweep.configs[spec.config]
         if isinstance(result, str):
             figures, error = [""] * len(self.metrics), result
         else:
             figures, error = [_cell(float(result.get(m, math.nan))) for m in self.metrics], ""
-        return [str(spec.run), str(spec.config), str(spec.seed), *self.sweep.cells(config),
-                *figures, error]  # fmt: skip
+        return [*self.key_cells(self.sweep, spec), *figures, error]
 
     def add(self, pairs: Iterable[tuple[RunSpec, Result]]) -> None:
         for spec, result in pairs:
@@ -935,6 +941,43 @@ class RunsTable:
         return out
 
 
+def runs_header(sweep: Sweep) -> list[str]:
+    return ["run", "config", "seed", *sweep.columns, *metric_names(), "error"]
+
+
+def finished_runs(path: Path, sweep: Sweep) -> dict[int, tuple[RunSpec, Result]]:
+    """The runs an earlier runs.csv of this same sweep holds (for --resume): every row whose
+    run, configuration, seed and swept values are this sweep's. A row cut short by a crash
+    and the rows of a chunk that failed as a whole ("chunk failed: ...") are left out, to be
+    run again; a run that faulted is kept (it would fault again). Raises SweepError if the
+    file is another sweep's."""
+    specs = {spec.run: spec for spec in sweep.runs()}
+    text = path.read_text(encoding="utf-8")
+    if not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]  # the last line was being written
+    reader = csv.reader(io.StringIO(text))
+    header = next(reader, None)
+    other = f"{path} is not from this sweep: "
+    if header != runs_header(sweep):
+        raise SweepError(str(path), [other + "its columns differ (another file, axes or metrics)"])
+    n_key = 3 + len(sweep.columns)
+    names = metric_names()
+    kept: dict[int, tuple[RunSpec, Result]] = {}
+    for number, cells in enumerate(reader, start=2):
+        if len(cells) != len(header):
+            continue
+        spec = specs.get(int(cells[0])) if cells[0].isdigit() else None
+        if spec is None or cells[:n_key] != RunsTable.key_cells(sweep, spec):
+            raise SweepError(str(path), [other + f"line {number} ({', '.join(cells[:n_key])}) "
+                                         "is not a run of it"])  # fmt: skip
+        error = cells[-1]
+        if error.startswith("chunk failed:"):
+            continue
+        figures = {m: float(c) for m, c in zip(names, cells[n_key:-1], strict=True)}
+        kept[spec.run] = (spec, error or figures)
+    return kept
+
+
 # ---------------------------------------------------------------------------------------
 # The command
 
@@ -954,6 +997,9 @@ def add_arguments(p) -> None:
     p.add_argument("--metric", help="metric of the heat map and table (default: the file's, "
                                      "else range_max_abs_error_m)")  # fmt: skip
     p.add_argument("--no-plot", action="store_true", help="skip sweep.png")
+    p.add_argument(
+        "--resume", action="store_true", help="keep the runs in OUT/runs.csv, run the rest"
+    )
 
 
 def _sweep_from(args) -> Sweep:
@@ -991,6 +1037,11 @@ def command(args) -> int:
     specs = sweep.runs()
     print(f"sweep {sweep.name}: {len(sweep.configs)} configuration(s) x {len(sweep.seeds)} "
           f"seed(s) = {len(specs)} runs of {sweep.configs[0].params.duration:g} s")  # fmt: skip
+    kept: dict[int, tuple[RunSpec, Result]] = {}
+    if args.resume and (out / "runs.csv").is_file():
+        kept = finished_runs(out / "runs.csv", sweep)
+        specs = [spec for spec in specs if spec.run not in kept]
+        print(f"  resuming: {len(kept)} run(s) already in {out / 'runs.csv'}, {len(specs)} to run")
     table: RunsTable | None = None
     info: Execution | None = None
 
@@ -998,7 +1049,7 @@ def command(args) -> int:
         nonlocal info, table
         info = execution
         out.mkdir(parents=True, exist_ok=True)
-        table = RunsTable(out / "runs.csv", sweep)
+        table = RunsTable(out / "runs.csv", sweep, kept)
         print(f"  on {execution.where}, {execution.chunks} chunk(s) of {execution.chunk} run(s);"
               f" engine: {ENGINE}", flush=True)  # fmt: skip
 
@@ -1018,18 +1069,20 @@ def command(args) -> int:
         return 2
     except KeyboardInterrupt as stop:
         status = 143 if isinstance(stop, _Terminated) else 130
-        kept = len(table.rows) if table else 0
-        print(f"\nauv-sim: stopped; keeping the {kept} finished runs", file=sys.stderr)
+        finished = len(table.rows) if table else 0
+        print(f"\nauv-sim: stopped; keeping the {finished} finished runs", file=sys.stderr)
     finally:
         signal.signal(signal.SIGTERM, previous)
         if table is not None:
             table.finish()
     if table is not None:
-        _finish(sweep, table, out, info, time.perf_counter() - start, status, args.no_plot)
+        wall = time.perf_counter() - start
+        ran = len(table.rows) - len(kept)
+        _finish(sweep, table, out, info, wall, status, args.no_plot, ran)
     return status
 
 
-def _finish(sweep, table, out, info, wall, status, no_plot) -> None:
+def _finish(sweep, table, out, info, wall, status, no_plot, ran) -> None:
     from sim import sweep_report
 
     results = table.by_config()
@@ -1054,6 +1107,6 @@ def _finish(sweep, table, out, info, wall, status, no_plot) -> None:
         sweep_report.write_figure(out / "sweep.png", sweep, results)
         written.append(out / "sweep.png")
     sweep_report.print_table(sweep, results)
-    if info is not None and table.rows:
-        print(f"  {len(table.rows)} runs in {wall:.1f} s ({len(table.rows) / wall:.2f} runs/s)")
+    if info is not None and ran:
+        print(f"  {ran} runs in {wall:.1f} s ({ran / wall:.2f} runs/s)")
     print("wrote " + ", ".join(str(p) for p in written))

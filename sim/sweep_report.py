@@ -249,7 +249,7 @@ def _cdf(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
     ax.set_ylabel("fraction of runs")
     ax.set_ylim(0, 1.02)
     ax.set_title("CDF per configuration (faulted or never converged: never reached)")
-    if label:
+    if label and ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7, loc="lower right")
 
 

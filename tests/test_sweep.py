@@ -305,3 +305,21 @@ def test_the_readme_sweep_file_is_valid(tmp_path):
     sweep = load_sweep(_write(tmp_path, text))
     assert len(sweep.configs) == 9 * 50 and len(sweep.seeds) == 20
     assert sweep.columns[:2] == ("gains.k_p", "gains.lambda_p")
+
+
+def test_resume_runs_only_what_is_missing_and_refuses_another_sweep(tmp_path, capsys):
+    path = _write(tmp_path, GRID.replace("seeds = 3", "seeds = 2"))
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--workers", "2", "--out", str(out)]) == 0
+    complete = (out / "runs.csv").read_text()
+    lines = complete.splitlines(keepends=True)
+    cut = lines[:4] + [lines[4][:30]]  # 3 runs kept, a 4th cut short by a crash
+    (out / "runs.csv").write_text("".join(cut))
+    capsys.readouterr()
+    assert main(["sweep", str(path), "--workers", "2", "--resume", "--out", str(out)]) == 0
+    assert "resuming: 3 run(s) already in" in capsys.readouterr().out
+    assert (out / "runs.csv").read_text() == complete
+    other = _write(tmp_path, path.read_text().replace("0.3]", "0.35]"), "other.toml")
+    assert main(["sweep", str(other), "--resume", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "is not from this sweep: line 8 (6, 3, 7, 0.3, 0.0) is not a run of it" in err
