@@ -1,6 +1,6 @@
 """A console session: one simulation paced to the wall clock and driven by queued commands.
 
-The session is the one mutable owner of a simulation: its params, `SimState`, rng, `Log`,
+The session is the one mutable owner of a simulation: its params, `SimState`, `Log`,
 event log and alarms. Browser callbacks never touch it: they `submit` typed commands (the
 sim's own `sim.commands` or the session's `Pause`, `Resume`, `StepOnce`, `Reset`,
 `SetSpeed`, `ChangeParams`, `Snapshot`) and `advance` applies them between two steps.
@@ -16,7 +16,6 @@ message until `Reset`; it never leaves the session.
 
 from __future__ import annotations
 
-import copy
 import logging
 import math
 import queue
@@ -179,8 +178,7 @@ class Session:
     def _start(self, scenario: Scenario) -> None:
         self.scenario = scenario
         self.params = scenario.params
-        self.rng = np.random.default_rng(self.params.seed)
-        self.state: SimState = init_state(self.params, self.rng)
+        self.state: SimState = init_state(self.params)
         self.outputs: Outputs | None = self._preview()
         self.fixes: deque[tuple[float, np.ndarray]] = deque(maxlen=FIXES_KEPT)
         self.log = Log.with_capacity(4096, LOG_MAX_ROWS)
@@ -192,10 +190,10 @@ class Session:
 
     def _preview(self) -> Outputs | None:
         """What the current state shows, so that a paused restart, drag or change is drawn at
-        once. The step runs on a copy of the rng and is not kept: the run is unchanged."""
+        once. The step is pure and its result is not kept: the run is unchanged."""
         try:
             with np.errstate(all="ignore"):
-                _, outputs = step(self.state, None, self.params, copy.deepcopy(self.rng))
+                _, outputs = step(self.state, None, self.params)
         except Exception:  # the first real step reports the fault
             return None
         return outputs
@@ -211,7 +209,7 @@ class Session:
         k = self.state.k
         try:
             with np.errstate(all="ignore"):
-                state, outputs = step(self.state, None, self.params, self.rng)
+                state, outputs = step(self.state, None, self.params)
         except Exception as error:  # a failing step stops this session, never the server
             self._stop_on_fault(f"{type(error).__name__} in step: {error}")
             return False

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.params import Gains, VehicleParams
-from sim.vehicle import coriolis_vector, damping_diag, restoring
+from sim.vehicle import model_forces
 
 
 def saturate(x: np.ndarray | float) -> np.ndarray | float:
@@ -30,7 +30,7 @@ def saturate_integral(k: float, s: float) -> float:
     return (math.sqrt(1.0 + k * k * s * s) - 1.0) / k
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class PathReference:
     """What the outer loop needs from guidance, in {N}."""
 
@@ -121,14 +121,9 @@ def inner_loop(
     plant does). K_d = kd_bandwidth diag(M): each axis of e_d decays at least at
     kd_bandwidth + D/M, eq. (31)-(32).
     """
-    m = nominal.m_diag
-    e_d = nu_r_hat - nu_d
-    tau = (
-        -gains.kd_bandwidth * m * e_d
-        + damping_diag(nominal, nu_r_hat) * nu_d
-        + coriolis_vector(nominal, nu_r_hat)
-        + restoring(nominal, R_nb)
-    )
+    nu = nu_r_hat.tolist()
+    forces = model_forces(nominal.plant, nu, R_nb[2].tolist(), nu_d.tolist())
+    tau = forces - gains.kd_bandwidth * nominal.m_diag * (nu_r_hat - nu_d)
     if gains.use_accel_feedforward:
-        tau = tau + m * nu_d_dot
+        tau = tau + nominal.m_diag * nu_d_dot
     return tau

@@ -16,7 +16,7 @@ import numpy as np
 from sim.params import DiverMotion, DiverParams
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class DiverState:
     p_n: np.ndarray
     v_n: np.ndarray
@@ -24,7 +24,9 @@ class DiverState:
 
     @staticmethod
     def initial(dp: DiverParams) -> DiverState:
-        return DiverState(np.array(dp.p0_n, float), np.array(dp.v0_n, float), np.zeros(3))
+        return DiverState(
+            p_n=np.array(dp.p0_n, float), v_n=np.array(dp.v0_n, float), a_n=np.zeros(3)
+        )
 
 
 def scripted_velocity(dp: DiverParams, t: float) -> np.ndarray | None:
@@ -38,11 +40,12 @@ def scripted_velocity(dp: DiverParams, t: float) -> np.ndarray | None:
 
 
 def step_diver(
-    dp: DiverParams, s: DiverState, t: float, dt: float, rng: np.random.Generator
+    dp: DiverParams, s: DiverState, t: float, dt: float, noise: np.ndarray | None
 ) -> DiverState:
-    """Advance the diver by dt (exact for constant velocity within the depth bounds)."""
+    """Advance the diver by dt (exact for constant velocity within the depth bounds).
+    `noise`: 3 standard normals, read by the wandering swimmer only."""
     if dp.motion is DiverMotion.WANDER:
-        return _wander(dp, s, dt, rng)
+        return _wander(dp, s, dt, noise)
     v = s.v_n
     if dp.motion is DiverMotion.SCRIPTED:
         scripted = scripted_velocity(dp, t)
@@ -52,19 +55,19 @@ def step_diver(
         p[2] = clamp_depth(dp, p[2])
         v = v.copy()
         v[2] = 0.0
-    return DiverState(p, v, s.a_n)
+    return DiverState(p_n=p, v_n=v, a_n=s.a_n)
 
 
 def clamp_depth(dp: DiverParams, depth: float) -> float:
     return min(max(depth, dp.depth_min), dp.depth_max)
 
 
-def _wander(dp: DiverParams, s: DiverState, dt: float, rng: np.random.Generator) -> DiverState:
+def _wander(dp: DiverParams, s: DiverState, dt: float, noise3: np.ndarray) -> DiverState:
     """Smooth random swimmer: Gauss-Markov acceleration (std wander_accel, time constant
     wander_tau_s), speed capped at speed_max, depth kept in [depth_min, depth_max]."""
     decay = math.exp(-dt / dp.wander_tau_s)
     noise = dp.wander_accel * math.sqrt(1.0 - decay * decay)
-    a = decay * s.a_n + noise * rng.standard_normal(3)
+    a = decay * s.a_n + noise * noise3
     a[2] *= 0.3  # divers change depth far less than they swim horizontally
     v = s.v_n + a * dt
     speed = math.sqrt(v @ v)
@@ -74,4 +77,4 @@ def _wander(dp: DiverParams, s: DiverState, dt: float, rng: np.random.Generator)
     if not dp.depth_min <= p[2] <= dp.depth_max:
         p[2] = clamp_depth(dp, p[2])
         v[2], a[2] = 0.0, -a[2]
-    return DiverState(p, v, a)
+    return DiverState(p_n=p, v_n=v, a_n=a)

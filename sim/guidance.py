@@ -32,7 +32,7 @@ _ZERO = np.zeros(3)
 _ZERO.setflags(write=False)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class GuidanceState:
     position_mode: PositionMode
     heading_mode: HeadingMode
@@ -81,7 +81,17 @@ def initial_guidance(
     gamma = closest_gamma(p_n, p_t_hat_n, 0.0)
     goal = np.array(gp.site_n, float) if gp.position_mode is PositionMode.GO_TO else p_n.copy()
     zero = np.zeros(3)
-    return GuidanceState(gp.position_mode, gp.heading_mode, gamma, goal, zero, zero, psi, p_n, zero)
+    return GuidanceState(
+        position_mode=gp.position_mode,
+        heading_mode=gp.heading_mode,
+        gamma=gamma,
+        goal_n=goal,
+        offset_n=zero,
+        offset_rate_n=zero,
+        psi_ref=psi,
+        p_d_last_n=p_n,
+        v_ff_last_n=zero,
+    )
 
 
 def switch_position_mode(
@@ -103,8 +113,8 @@ def switch_position_mode(
         goal = gs.goal_n
     zero = np.zeros(3)
     gamma = closest_gamma(p_n, p_t_hat_n, gs.gamma)
-    new = GuidanceState(
-        mode, gs.heading_mode, gamma, goal, zero, zero, gs.psi_ref, gs.p_d_last_n, gs.v_ff_last_n
+    new = replace(
+        gs, position_mode=mode, gamma=gamma, goal_n=goal, offset_n=zero, offset_rate_n=zero
     )
     ref = path_reference(gp, new, site_n, p_t_hat_n, v_t_hat_n)
     return replace(
@@ -121,13 +131,25 @@ def path_reference(
 ) -> PathReference:
     """The reference of the outer loop in the current position mode."""
     if gs.position_mode is not PositionMode.FOLLOW:
-        return PathReference(gs.goal_n + gs.offset_n, gs.offset_rate_n, np.zeros(3), 0.0, 0.0)
+        return PathReference(
+            p_d_n=gs.goal_n + gs.offset_n,
+            v_ff_n=gs.offset_rate_n,
+            dpd_dgamma_n=_ZERO,
+            gamma_dot_d=0.0,
+            gamma_tilde=0.0,
+        )
     gamma_d, gamma_dot_d = site_gamma(site_n, p_t_hat_n, v_t_hat_n, gs.gamma, gp.site_rate_radius)
     p_t, dp_dgamma = circle_point(gp.r_safe, gs.gamma)
     p_d = p_t_hat_n + p_t + gs.offset_n  # (11), R_t = I
     v_ff = v_t_hat_n + dp_dgamma * gamma_dot_d + gs.offset_rate_n  # (12) at gamma_dot_d, w_t = 0
     gamma_tilde = wrap_angle(gs.gamma - gamma_d)  # (15a) on the circle
-    return PathReference(p_d, v_ff, dp_dgamma, gamma_dot_d, gamma_tilde)
+    return PathReference(
+        p_d_n=p_d,
+        v_ff_n=v_ff,
+        dpd_dgamma_n=dp_dgamma,
+        gamma_dot_d=gamma_dot_d,
+        gamma_tilde=gamma_tilde,
+    )
 
 
 def site_point(gp: GuidanceParams, gs: GuidanceState, gamma_d: float, p_t_hat_n: np.ndarray):
@@ -198,13 +220,13 @@ def advance(
     turn = min(max(wrap_angle(psi_target - gs.psi_ref), -max_turn), max_turn)
     offset, offset_rate = _offset_step(gp, gs.offset_n, gs.offset_rate_n, dt)
     return GuidanceState(
-        gs.position_mode,
-        gs.heading_mode,
-        gs.gamma + gamma_dot * dt,
-        gs.goal_n,
-        offset,
-        offset_rate,
-        wrap_angle(gs.psi_ref + turn),
-        ref.p_d_n,
-        ref.v_ff_n,
+        position_mode=gs.position_mode,
+        heading_mode=gs.heading_mode,
+        gamma=gs.gamma + gamma_dot * dt,
+        goal_n=gs.goal_n,
+        offset_n=offset,
+        offset_rate_n=offset_rate,
+        psi_ref=wrap_angle(gs.psi_ref + turn),
+        p_d_last_n=ref.p_d_n,
+        v_ff_last_n=ref.v_ff_n,
     )

@@ -1,17 +1,20 @@
-"""The closed loop: `step(state, command, params, rng) -> (state, outputs)`.
+"""The closed loop: `step(state, command, params) -> (state, outputs)`, a chain of pure stages.
 
-Each step runs fixed stages at time t = k dt: apply the command, sense (DVL every step, a
-USBL ping when its timestamp is due, delivery when its acoustic delay has passed), estimate
-(tracker at fix times, current observer every step), guide, control (outer loop (35)-(36),
-attitude (34), inner loop (33), thrust allocation), integrate (RK4 plant, diver, current).
-Outputs describe time t: the state before integration and the signals computed from it.
+At time t = k dt a step applies the command, then runs
+    sense      the vehicle's own navigation (position, attitude, rates), the DVL every step,
+               a USBL ping when due and its delivery once the acoustic delay has passed;
+    estimate   the diver tracker at the fix times (eq. 1-8) and the current observer;
+    guide      the path reference of the active mode (eq. 11-12, 15) and the heading target;
+    control    outer loop (35)-(36), attitude (21)/(34), inner loop (33), thrust allocation;
+    integrate  RK4 plant (9)-(10), diver, current, guidance state: the state at t + dt.
+Each stage is a pure function of frozen inputs that returns a frozen record. Only `sense`
+reads the true diver, and the estimate, guidance and control stages see only what it
+measured. Outputs describe time t: the state before integration and the signals computed
+from it.
 
-SimState fields: k (step index), t (s), x (13,) plant state (see sim.vehicle), diver,
-current_n (true V_c), tracker, observer, guidance, n_pings (pings sent; the next is due at
-(n_pings + 1) Ts), pending (USBL events in flight), last_event (the last delivered USBL
-event), tau_applied (6,) the wrench of the last step, nu_d_prev (6,) and nu_d_dot (6,) its
-low-passed rate, saturated_steps (steps whose thrust was cut), fault (a message once a
-numerical fault stopped the loop).
+Random numbers come from one stream per source (`sim.streams`), addressed by step index or
+ping number: the same seed gives the same diver, current, noise and model error whatever
+the other settings, and a step needs no generator.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from functools import cached_property
 import numpy as np
 
 from sim import commands as cmd
+from sim import streams
 from sim.control import (
     PathReference,
     attitude_error,
@@ -44,34 +48,82 @@ from sim.guidance import (
 )
 from sim.observer import ObserverState, step_observer
 from sim.ocean import initial_current, step_current
-from sim.params import HeadingMode, PositionMode, SimParams
+from sim.params import DiverMotion, HeadingMode, PositionMode, SimParams
 from sim.sensors import UsblEvent, dvl_velocity, ping
+from sim.streams import Source
 from sim.tracking import TrackerState, covariance_diag_at, estimate_at, initial_tracker, process_fix
 from sim.vehicle import allocate, rk4_step
 
 _ZERO6 = np.zeros(6)
 _ZERO6.setflags(write=False)
 _MAX_SPEED = 20.0  # m/s or rad/s: beyond this the integration has blown up
+_EPS_T = 1e-9  # s, tolerance of time comparisons on the k dt grid
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class SimState:
-    k: int
-    t: float
-    x: np.ndarray
-    diver: DiverState
-    current_n: np.ndarray
+    k: int  # step index
+    t: float  # s, k dt
+    x: np.ndarray  # (13,) plant state, see sim.vehicle
+    diver: DiverState  # the true diver
+    current_n: np.ndarray  # (3,) the true V_c
     tracker: TrackerState
     observer: ObserverState
     guidance: GuidanceState
+    seed: int  # of the random streams
+    n_pings: int  # pings sent; ping n reads draw n of the USBL stream (0: the initial fix)
+    last_ping_t: float  # s, scheduled time of the last ping; the next is due a period later
+    pending: tuple[UsblEvent, ...]  # USBL events in flight
+    last_event: UsblEvent | None  # the last delivered USBL event
+    tau_applied: np.ndarray  # (6,) the wrench of the last step (the observer's input)
+    nu_d_prev: np.ndarray  # (6,) the last velocity reference
+    nu_d_dot: np.ndarray  # (6,) its low-passed rate
+    saturated_steps: int = 0  # steps whose thrust command was cut
+    fault: str | None = None  # set once a numerical fault stopped the loop
+    frozen_outputs: Outputs | None = None  # what the step that faulted reported
+
+
+@dataclass(frozen=True, slots=True)
+class Sensed:
+    """What the vehicle measures at t: its navigation (position, attitude and rates taken as
+    known, as in the paper), the DVL, and the USBL events delivered in this step."""
+
+    p_n: np.ndarray  # (3,) AUV position
+    R_nb: np.ndarray  # attitude
+    omega_b: np.ndarray  # (3,) body rates
+    dvl_b: np.ndarray  # (3,) velocity over ground in {B}, measured
+    delivered: tuple[UsblEvent, ...]
+    pending: tuple[UsblEvent, ...]  # still in flight after this step
     n_pings: int
-    pending: tuple[UsblEvent, ...]
-    last_event: UsblEvent | None
-    tau_applied: np.ndarray
-    nu_d_prev: np.ndarray
-    nu_d_dot: np.ndarray
-    saturated_steps: int = 0
-    fault: str | None = None
+    last_ping_t: float
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    tracker: TrackerState  # after the delivered fixes
+    observer: ObserverState  # updated with the DVL at t and the last applied wrench
+    p_t_hat: np.ndarray  # (3,) diver position estimate at t
+    v_t_hat: np.ndarray  # (3,) diver velocity estimate
+    new_fix: np.ndarray | None  # the last fix delivered in this step
+
+
+@dataclass(frozen=True, slots=True)
+class Guided:
+    ref: PathReference
+    psi_target: float  # rad, the heading the R3 mode asks for (before slewing)
+
+
+@dataclass(frozen=True, slots=True)
+class Control:
+    e_p: np.ndarray  # (3,) body, eq. (13)
+    gamma_dot: float  # rad/s, eq. (36); zero outside R1
+    R_e: np.ndarray  # attitude error, eq. (21)
+    v_theta: float  # V_Theta, eq. (26)
+    nu_d: np.ndarray  # (6,) velocity reference relative to the water, (35) and (34)
+    nu_d_dot: np.ndarray  # (6,) its low-passed rate
+    thrust: np.ndarray  # (8,) thruster forces, N
+    tau: np.ndarray  # (6,) applied wrench
+    saturation: float  # allocation ratio; above 1 the command was cut
 
 
 @dataclass(frozen=True)
@@ -83,7 +135,6 @@ class Outputs:
     t: float
     x: np.ndarray  # (13,) plant state, see sim.vehicle
     R_nb: np.ndarray
-    v_ground_b: np.ndarray  # body velocity over ground
     diver: DiverState  # the true diver
     tracker: TrackerState
     params: SimParams
@@ -102,6 +153,11 @@ class Outputs:
     current_hat: np.ndarray
     new_fix: np.ndarray | None  # a USBL fix delivered in this step, if any
     saturated_steps: int  # steps before t whose thrust command was cut
+
+    @cached_property
+    def v_ground_b(self) -> np.ndarray:
+        """Body velocity over ground, v_r + R^T V_c."""
+        return self.x[7:10] + self.R_nb.T @ self.current
 
     @property
     def position_mode(self) -> PositionMode:
@@ -184,23 +240,36 @@ class Outputs:
         return self.t - self.tracker.t_last_fix
 
 
-def init_state(params: SimParams, rng: np.random.Generator) -> SimState:
-    """The state at t = 0. The tracker starts at a first fix around the true diver position
-    with zero velocity (paper Section VI)."""
+def init_state(params: SimParams) -> SimState:
+    """The state at t = 0. The tracker starts at a first fix (USBL draw 0) around the true
+    diver position with zero velocity (paper Section VI)."""
     eta0, nu0 = np.array(params.initial.eta0, float), np.array(params.initial.nu0, float)
     R_nb = rot_zyx(*eta0[3:])
     current = initial_current(params.current)
     nu_r0 = nu0.copy()
     nu_r0[:3] -= R_nb.T @ current  # the vehicle starts with nu0 over ground
-    x = np.concatenate((eta0[:3], rot_to_quat(R_nb), nu_r0))
     diver = DiverState.initial(params.diver)
-    z0 = diver.p_n + params.sensors.sigma_xyz * rng.standard_normal(3)
+    z0 = diver.p_n + params.sensors.sigma_xyz * streams.draw(params.seed, Source.USBL, 0)[:3]
     tracker = initial_tracker(params.filter, z0, 0.0)
-    guidance = initial_guidance(params.guidance, eta0[:3], eta0[5], tracker.x[:3])
-    observer = ObserverState(nu0[:3].copy(), np.zeros(3))  # the current is unknown
     zero = np.zeros(6)
-    return SimState(0, 0.0, x, diver, current, tracker, observer, guidance, 0, (), None, zero,
-                    zero, zero)  # fmt: skip
+    return SimState(
+        k=0,
+        t=0.0,
+        x=np.concatenate((eta0[:3], rot_to_quat(R_nb), nu_r0)),
+        diver=diver,
+        current_n=current,
+        tracker=tracker,
+        observer=ObserverState(v_r_hat=nu0[:3].copy(), current_hat_n=np.zeros(3)),  # V_c unknown
+        guidance=initial_guidance(params.guidance, eta0[:3], eta0[5], tracker.x[:3]),
+        seed=params.seed,
+        n_pings=0,
+        last_ping_t=0.0,
+        pending=(),
+        last_event=None,
+        tau_applied=zero,
+        nu_d_prev=zero,
+        nu_d_dot=zero,
+    )
 
 
 def apply_command(state: SimState, command: cmd.Command, params: SimParams) -> SimState:
@@ -228,87 +297,176 @@ def apply_command(state: SimState, command: cmd.Command, params: SimParams) -> S
 
 
 def step(
-    state: SimState, command: cmd.Command | None, params: SimParams, rng: np.random.Generator
+    state: SimState, command: cmd.Command | None, params: SimParams
 ) -> tuple[SimState, Outputs]:
-    """Advance the closed loop by one dt. After a numerical fault the state no longer moves
-    (the outputs keep describing the last good state)."""
-    if command is not None and state.fault is None:
+    """Advance the closed loop by one dt. After a numerical fault the state no longer moves:
+    the frozen state and the outputs of the step that faulted come back at once."""
+    if state.fault is not None:
+        return state, state.frozen_outputs
+    if command is not None:
         state = apply_command(state, command, params)
-    s, t, dt = state, state.t, params.dt
+    sensed = sense(state, params)
+    est = estimate(state, params, sensed)
+    guided = guide(state, params, sensed, est)
+    ctrl = control(state, params, sensed, est, guided)
+    outputs = _outputs(state, params, sensed, est, guided, ctrl)
+    next_state = integrate(state, params, sensed, est, guided, ctrl)
+    fault = _fault(next_state.x)
+    if fault is not None:
+        return replace(state, fault=fault, frozen_outputs=outputs), outputs
+    return next_state, outputs
+
+
+def sense(s: SimState, params: SimParams) -> Sensed:
+    """Navigation, the DVL (v_g = v_r + R^T V_c plus noise) and the USBL at time t."""
+    sp, t = params.sensors, s.t
     x = s.x
     R_nb = quat_to_rot(x[3:7])
-    nu_r, omega = x[7:13], x[10:13]
-    v_ground_b = nu_r[:3] + R_nb.T @ s.current_n
-
-    # sense
-    dvl = dvl_velocity(params.sensors, v_ground_b, rng)
-    pending, n_pings = s.pending, s.n_pings
-    if t >= (n_pings + 1) * params.sensors.period_s - 1e-9:  # the schedule never drifts
-        pending += (ping(params.sensors, t, x[:3], R_nb, s.diver.p_n, rng),)
+    v_ground_b = x[7:10] + R_nb.T @ s.current_n
+    dvl_noise = streams.draw(s.seed, Source.DVL, s.k) if sp.dvl_sigma > 0.0 else None
+    pending, n_pings, last_ping_t = s.pending, s.n_pings, s.last_ping_t
+    due = last_ping_t + sp.period_s  # a new period applies from the last ping on
+    if t >= due - _EPS_T:
         n_pings += 1
-    delivered = [e for e in pending if e.t_arrival <= t + 1e-9] if pending else ()
+        draw = streams.draw(s.seed, Source.USBL, n_pings)
+        pending += (ping(sp, t, x[:3], R_nb, s.diver.p_n, draw),)
+        last_ping_t = due if due > t - sp.period_s else t  # no drift, and no catch-up burst
+    delivered = tuple(e for e in pending if e.t_arrival <= t + _EPS_T) if pending else ()
     if delivered:
-        pending = tuple(e for e in pending if e.t_arrival > t + 1e-9)
+        pending = tuple(e for e in pending if e.t_arrival > t + _EPS_T)
+    return Sensed(
+        p_n=x[:3],
+        R_nb=R_nb,
+        omega_b=x[10:13],
+        dvl_b=dvl_velocity(sp, v_ground_b, dvl_noise),
+        delivered=delivered,
+        pending=pending,
+        n_pings=n_pings,
+        last_ping_t=last_ping_t,
+    )
 
-    # estimate
-    tracker = s.tracker
-    new_fix = None
-    for event in delivered:
-        if event.t_meas >= tracker.t:  # a fix older than the estimate arrived too late
+
+def estimate(s: SimState, params: SimParams, sensed: Sensed) -> Estimate:
+    """The tracker processes the delivered fixes (eq. 5-6, in measurement order; a fix older
+    than the estimate arrived too late and is dropped); the observer steps on the DVL."""
+    tracker, new_fix = s.tracker, None
+    for event in sensed.delivered:
+        if event.t_meas >= tracker.t:
             tracker = process_fix(params.filter, tracker, event.t_meas, event.z_n)
             new_fix = event.z_n if event.z_n is not None else new_fix
     observer = step_observer(
-        params.nominal, params.gains, s.observer, dvl, omega, R_nb, s.tau_applied, dt
+        params.nominal,
+        params.gains,
+        s.observer,
+        sensed.dvl_b,
+        sensed.omega_b,
+        sensed.R_nb,
+        s.tau_applied,
+        params.dt,
     )
-    p_t_hat, v_t_hat = estimate_at(tracker, t)
+    p_t_hat, v_t_hat = estimate_at(tracker, s.t)
+    return Estimate(
+        tracker=tracker, observer=observer, p_t_hat=p_t_hat, v_t_hat=v_t_hat, new_fix=new_fix
+    )
 
-    # guide
+
+def guide(s: SimState, params: SimParams, sensed: Sensed, est: Estimate) -> Guided:
+    """The path reference of the position mode and the heading target of the R3 mode."""
     gp = params.guidance
-    ref = path_reference(gp, s.guidance, params.site, p_t_hat, v_t_hat)
-    v_ground_n = R_nb @ dvl
-    psi_target = heading_target(gp, s.guidance, x[:3], ref.p_d_n, v_ground_n, p_t_hat, params.site)
-    R_d = rot_z(s.guidance.psi_ref)  # roll and pitch references are zero
+    ref = path_reference(gp, s.guidance, params.site, est.p_t_hat, est.v_t_hat)
+    v_ground_n = sensed.R_nb @ sensed.dvl_b
+    psi_target = heading_target(
+        gp, s.guidance, sensed.p_n, ref.p_d_n, v_ground_n, est.p_t_hat, params.site
+    )
+    return Guided(ref=ref, psi_target=psi_target)
 
-    # control
-    v_d, e_p, gamma_dot = outer_loop(params.gains, ref, x[:3], R_nb, observer.current_hat_n)
+
+def control(
+    s: SimState, params: SimParams, sensed: Sensed, est: Estimate, guided: Guided
+) -> Control:
+    """Outer loop (35)-(36), attitude loop (21)/(34) to R_d = R_z(psi_ref) (roll and pitch
+    references zero), inner loop (33) on the DVL and the current estimate, allocation."""
+    gains, R_nb = params.gains, sensed.R_nb
+    current_hat = est.observer.current_hat_n
+    v_d, e_p, gamma_dot = outer_loop(gains, guided.ref, sensed.p_n, R_nb, current_hat)
     if s.guidance.position_mode is not PositionMode.FOLLOW:
         gamma_dot = 0.0
-    R_e, v_theta = attitude_error(params.gains, R_nb, R_d)
-    nu_d = np.concatenate((v_d, attitude_loop(params.gains, R_e)))
-    nu_r_hat = np.concatenate((dvl - R_nb.T @ observer.current_hat_n, omega))
+    R_e, v_theta = attitude_error(gains, R_nb, rot_z(s.guidance.psi_ref))
+    nu_d = np.concatenate((v_d, attitude_loop(gains, R_e)))
+    nu_r_hat = np.concatenate((sensed.dvl_b - R_nb.T @ current_hat, sensed.omega_b))
     nu_d_dot = _filtered_rate(params, s, nu_d)
-    tau_cmd = inner_loop(params.nominal, params.gains, nu_d, nu_r_hat, R_nb, nu_d_dot)
+    tau_cmd = inner_loop(params.nominal, gains, nu_d, nu_r_hat, R_nb, nu_d_dot)
     thrust, tau, ratio = allocate(params.vehicle, tau_cmd)
-
-    # integrate
-    x_next = rk4_step(params.vehicle.plant, x, tau, s.current_n, dt)
-    guidance = advance(gp, s.guidance, psi_target, gamma_dot, ref, dt)
-    next_state = SimState(
-        s.k + 1,
-        (s.k + 1) * dt,
-        x_next,
-        step_diver(params.diver, s.diver, t, dt, rng),
-        step_current(params.current, s.current_n, dt, rng),
-        tracker,
-        observer,
-        guidance,
-        n_pings,
-        pending,
-        delivered[-1] if delivered else s.last_event,
-        tau,
-        nu_d,
-        nu_d_dot,
-        s.saturated_steps + (ratio > 1.0),
-        _fault(x_next),
+    return Control(
+        e_p=e_p,
+        gamma_dot=gamma_dot,
+        R_e=R_e,
+        v_theta=v_theta,
+        nu_d=nu_d,
+        nu_d_dot=nu_d_dot,
+        thrust=thrust,
+        tau=tau,
+        saturation=ratio,
     )
-    if next_state.fault is not None:
-        next_state = replace(state, fault=next_state.fault)
-    outputs = Outputs(
-        t, x, R_nb, v_ground_b, s.diver, tracker, params, p_t_hat, v_t_hat, ref, s.guidance,
-        e_p, R_e, v_theta, nu_d, tau, thrust, ratio, s.current_n, observer.current_hat_n,
-        new_fix, s.saturated_steps,
-    )  # fmt: skip
-    return next_state, outputs
+
+
+def integrate(
+    s: SimState, params: SimParams, sensed: Sensed, est: Estimate, guided: Guided, ctrl: Control
+) -> SimState:
+    """The state at t + dt: RK4 plant with tau and V_c held, diver, current, guidance."""
+    dt, k = params.dt, s.k
+    wander = params.diver.motion is DiverMotion.WANDER
+    diver_noise = streams.draw(s.seed, Source.DIVER, k) if wander else None
+    current_noise = streams.draw(s.seed, Source.CURRENT, k) if params.current.varying else None
+    return SimState(
+        k=k + 1,
+        t=(k + 1) * dt,
+        x=rk4_step(params.vehicle.plant, s.x, ctrl.tau, s.current_n, dt),
+        diver=step_diver(params.diver, s.diver, s.t, dt, diver_noise),
+        current_n=step_current(params.current, s.current_n, dt, current_noise),
+        tracker=est.tracker,
+        observer=est.observer,
+        guidance=advance(
+            params.guidance, s.guidance, guided.psi_target, ctrl.gamma_dot, guided.ref, dt
+        ),
+        seed=s.seed,
+        n_pings=sensed.n_pings,
+        last_ping_t=sensed.last_ping_t,
+        pending=sensed.pending,
+        last_event=sensed.delivered[-1] if sensed.delivered else s.last_event,
+        tau_applied=ctrl.tau,
+        nu_d_prev=ctrl.nu_d,
+        nu_d_dot=ctrl.nu_d_dot,
+        saturated_steps=s.saturated_steps + (ctrl.saturation > 1.0),
+    )
+
+
+def _outputs(
+    s: SimState, params: SimParams, sensed: Sensed, est: Estimate, guided: Guided, ctrl: Control
+) -> Outputs:
+    return Outputs(
+        t=s.t,
+        x=s.x,
+        R_nb=sensed.R_nb,
+        diver=s.diver,
+        tracker=est.tracker,
+        params=params,
+        diver_p_hat=est.p_t_hat,
+        diver_v_hat=est.v_t_hat,
+        ref=guided.ref,
+        guidance=s.guidance,
+        e_p=ctrl.e_p,
+        R_e=ctrl.R_e,
+        v_theta=ctrl.v_theta,
+        nu_d=ctrl.nu_d,
+        tau=ctrl.tau,
+        thrust=ctrl.thrust,
+        saturation=ctrl.saturation,
+        current=s.current_n,
+        current_hat=est.observer.current_hat_n,
+        new_fix=est.new_fix,
+        saturated_steps=s.saturated_steps,
+    )
 
 
 def _filtered_rate(params: SimParams, s: SimState, nu_d: np.ndarray) -> np.ndarray:

@@ -21,9 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.params import Gains, VehicleParams
+from sim.vehicle import model_forces
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ObserverState:
     v_r_hat: np.ndarray  # (3,) body velocity relative to water, m/s
     current_hat_n: np.ndarray  # (3,) V_c estimate in {N}, m/s
@@ -39,16 +40,14 @@ def step_observer(
     tau: np.ndarray,
     dt: float,
 ) -> ObserverState:
-    m1, m2, m3 = nominal.m_diag[:3].tolist()
+    """One forward-Euler step of the observer; f_model is the nominal model's (10)."""
     u, v, w = s.v_r_hat.tolist()
-    p, q, r = omega_b.tolist()
-    dl, dq = nominal.d_lin, nominal.d_quad
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R_nb.tolist()
-    net = nominal.weight - nominal.buoyancy  # -g(eta)[:3] = (W - B) R^T e_z
+    nu = [u, v, w, *omega_b.tolist()]
+    forces = model_forces(nominal.plant, nu, [r20, r21, r22], nu)
+    i1, i2, i3 = nominal.plant.m_inv[:3]
     t1, t2, t3 = tau[:3].tolist()
-    f1 = (t1 - (q * m3 * w - r * m2 * v) - (dl[0] + dq[0] * abs(u)) * u + net * r20) / m1
-    f2 = (t2 - (r * m1 * u - p * m3 * w) - (dl[1] + dq[1] * abs(v)) * v + net * r21) / m2
-    f3 = (t3 - (p * m2 * v - q * m1 * u) - (dl[2] + dq[2] * abs(w)) * w + net * r22) / m3
+    f1, f2, f3 = i1 * (t1 - forces[0]), i2 * (t2 - forces[1]), i3 * (t3 - forces[2])  # (10)
     c1, c2, c3 = s.current_hat_n.tolist()
     g1, g2, g3 = v_ground_b.tolist()
     y1 = g1 - u - (r00 * c1 + r10 * c2 + r20 * c3)  # innovation y~ = v_g - v_r_hat - R^T V_c_hat
@@ -63,4 +62,4 @@ def step_observer(
             c3 + l2 * (r20 * y1 + r21 * y2 + r22 * y3),
         )
     )
-    return ObserverState(v_r_hat, current_hat_n)
+    return ObserverState(v_r_hat=v_r_hat, current_hat_n=current_hat_n)

@@ -18,13 +18,14 @@ def initial_current(cp: CurrentParams) -> np.ndarray:
 
 
 def step_current(
-    cp: CurrentParams, current_n: np.ndarray, dt: float, rng: np.random.Generator
+    cp: CurrentParams, current_n: np.ndarray, dt: float, noise: np.ndarray | None
 ) -> np.ndarray:
-    """Constant, or V_c <- mean + a (V_c - mean) + sigma sqrt(1 - a^2) n, a = exp(-dt/tau)."""
+    """Constant, or V_c <- mean + a (V_c - mean) + sigma sqrt(1 - a^2) n, a = exp(-dt/tau),
+    with n the 3 standard normals `noise` (read only when the current varies)."""
     if not cp.varying:
         return np.array(cp.v_n, float)
     mean = np.array(cp.v_n, float)
     a = math.exp(-dt / cp.tau_s)
-    noise = cp.sigma * math.sqrt(1.0 - a * a) * rng.standard_normal(3)
-    noise[2] *= 0.2  # the vertical component varies far less
-    return mean + a * (current_n - mean) + noise
+    step = cp.sigma * math.sqrt(1.0 - a * a) * noise
+    step[2] *= 0.2  # the vertical component varies far less
+    return mean + a * (current_n - mean) + step

@@ -15,6 +15,8 @@ from typing import Annotated
 import numpy as np
 from pydantic import ConfigDict, Field
 
+from sim.streams import Source, generator
+
 
 def _params(cls):
     """A frozen dataclass that rejects unknown fields when pydantic validates it."""
@@ -365,8 +367,7 @@ class SimParams:
 
     @cached_property
     def nominal(self) -> VehicleParams:
-        rng = np.random.default_rng([self.seed, 7])  # its own stream: same seed, same model
-        return self.vehicle.perturbed(self.model_error, rng)
+        return self.vehicle.perturbed(self.model_error, generator(self.seed, Source.MODEL))
 
     @cached_property
     def site(self) -> np.ndarray:

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import numpy as np
-
 from sim.log import Log
 from sim.loop import init_state, step
 from sim.params import SimParams
@@ -20,13 +18,12 @@ def run(params: SimParams, progress: Callable[[float], None] | None = None) -> L
 
     `progress(fraction)` is called about every 1 % of the run.
     """
-    rng = np.random.default_rng(params.seed)
     n_steps = round(params.duration / params.dt)
     log = Log.with_capacity(n_steps // params.log_every + 1)
-    state = init_state(params, rng)
+    state = init_state(params)
     report_every = max(n_steps // 100, 1)
     for k in range(n_steps):
-        state, outputs = step(state, None, params, rng)
+        state, outputs = step(state, None, params)
         if k % params.log_every == 0:
             log.record(outputs)
         if state.fault is not None:

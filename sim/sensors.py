@@ -22,7 +22,7 @@ from sim.params import SensorParams, UsblModel
 _LOSS_A, _LOSS_B, _LOSS_C, _LOSS_D = -6.0704, 2.1246e-3, 5.9875, 2.2538e-3
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class UsblEvent:
     """One ping: measured at t_meas, known to the vehicle from t_arrival; z_n None if lost."""
 
@@ -41,25 +41,25 @@ def ping(
     p_auv_n: np.ndarray,
     R_nb: np.ndarray,
     p_diver_n: np.ndarray,
-    rng: np.random.Generator,
+    draw: np.ndarray,
 ) -> UsblEvent:
-    """The USBL event of a ping sent at time t."""
+    """The USBL event of a ping sent at time t; `draw` is the ping's (3 standard normals,
+    1 uniform) of the USBL stream (sim.streams)."""
     if sp.usbl_model is UsblModel.PAPER:
-        return UsblEvent(t, t, p_diver_n + sp.sigma_xyz * rng.standard_normal(3))
-    return _realistic_ping(sp, t, p_auv_n, R_nb, p_diver_n, rng)
+        return UsblEvent(t_meas=t, t_arrival=t, z_n=p_diver_n + sp.sigma_xyz * draw[:3])
+    return _realistic_ping(sp, t, p_auv_n, R_nb, p_diver_n, draw)
 
 
-def _realistic_ping(sp, t, p_auv_n, R_nb, p_diver_n, rng) -> UsblEvent:
+def _realistic_ping(sp, t, p_auv_n, R_nb, p_diver_n, draw) -> UsblEvent:
     d_b = R_nb.T @ (p_diver_n - p_auv_n)
     r = math.sqrt(d_b @ d_b)
-    noise = rng.standard_normal(3)
-    lost_draw = rng.random()
+    noise, lost_draw = draw[:3], draw[3]
     delay = 2.0 * r / sp.sound_speed
     elevation = math.asin(d_b[2] / r) if r > 1e-9 else 0.0  # + down, from the body x-y plane
     blind = -elevation > math.radians(90.0 - sp.blind_cone_deg)
     p_loss = 1.0 - (1.0 - range_loss_probability(r)) * (1.0 - sp.dropout_prob)
     if r > sp.max_range_m or blind or lost_draw < p_loss:
-        return UsblEvent(t, t + delay, None)
+        return UsblEvent(t_meas=t, t_arrival=t + delay, z_n=None)
     sigma_angle = math.radians(sp.sigma_angle_deg)
     sigma_angle *= 1.0 + (sp.horizontal_inflation - 1.0) * math.cos(elevation) ** 2
     r_m = r + (sp.sigma_range_m + sp.sigma_range_frac * r) * noise[0]
@@ -68,11 +68,12 @@ def _realistic_ping(sp, t, p_auv_n, R_nb, p_diver_n, rng) -> UsblEvent:
     d_m = r_m * np.array(
         [math.cos(el_m) * math.cos(az_m), math.cos(el_m) * math.sin(az_m), math.sin(el_m)]
     )
-    return UsblEvent(t, t + delay, p_auv_n + R_nb @ d_m)
+    return UsblEvent(t_meas=t, t_arrival=t + delay, z_n=p_auv_n + R_nb @ d_m)
 
 
-def dvl_velocity(sp: SensorParams, v_ground_b: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Bottom-lock velocity over ground in {B}: v_g = v_r + R^T V_c, plus white noise."""
+def dvl_velocity(sp: SensorParams, v_ground_b: np.ndarray, noise: np.ndarray | None) -> np.ndarray:
+    """Bottom-lock velocity over ground in {B}: v_g = v_r + R^T V_c, plus white noise of
+    `noise` (3 standard normals, read only when dvl_sigma > 0)."""
     if sp.dvl_sigma == 0.0:
         return v_ground_b
-    return v_ground_b + sp.dvl_sigma * rng.standard_normal(3)
+    return v_ground_b + sp.dvl_sigma * noise

@@ -11,7 +11,7 @@ squared Mahalanobis distance exceeds a chi-square gate is rejected as an outlier
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
@@ -23,7 +23,7 @@ H = np.hstack((np.eye(3), np.zeros((3, 3))))  # (4) position-only measurement
 H.setflags(write=False)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class TrackerState:
     x: np.ndarray  # (6,) estimate at time t
     P: np.ndarray  # (6, 6) covariance at time t
@@ -56,14 +56,14 @@ def initial_tracker(fp: FilterParams, z0_n: np.ndarray, t: float) -> TrackerStat
     """Position at the first fix, velocity zero (paper Section VI)."""
     x = np.concatenate((z0_n, np.zeros(3)))
     P = np.diag([fp.p0_pos] * 3 + [fp.p0_vel] * 3)
-    return TrackerState(x, P, t, t)
+    return TrackerState(x=x, P=P, t=t, t_last_fix=t)
 
 
 def coast(fp: FilterParams, s: TrackerState, t: float) -> TrackerState:
     """Prediction to time t, eq. (5), with P <- Phi P Phi^T + Q."""
     dt = t - s.t
     x, P = predict(s.x, s.P, transition(dt), process_noise(fp, dt))
-    return TrackerState(x, P, t, s.t_last_fix, s.n_accepted, s.n_rejected, s.n_missed, s.last_nis)
+    return replace(s, x=x, P=P, t=t)
 
 
 def process_fix(
@@ -73,28 +73,15 @@ def process_fix(
     fails the gate."""
     s = coast(fp, s, t)
     if z_n is None:
-        return _count(s, missed=1)
+        return replace(s, n_missed=s.n_missed + 1)
     R = measurement_noise(fp)
     y = z_n - H @ s.x  # innovation
     S = H @ s.P @ H.T + R
     nis = float(y @ np.linalg.solve(S, y))
     if nis > fp.gate_chi2:
-        return _count(s, rejected=1, nis=nis)
+        return replace(s, n_rejected=s.n_rejected + 1, last_nis=nis)
     x, P = update(s.x, s.P, z_n, R, H)  # (6), Joseph form
-    return TrackerState(x, P, t, t, s.n_accepted + 1, s.n_rejected, s.n_missed, nis)
-
-
-def _count(s: TrackerState, missed: int = 0, rejected: int = 0, nis: float = 0.0) -> TrackerState:
-    return TrackerState(
-        s.x,
-        s.P,
-        s.t,
-        s.t_last_fix,
-        s.n_accepted,
-        s.n_rejected + rejected,
-        s.n_missed + missed,
-        nis if rejected else s.last_nis,
-    )
+    return replace(s, x=x, P=P, t_last_fix=t, n_accepted=s.n_accepted + 1, last_nis=nis)
 
 
 def estimate_at(s: TrackerState, t: float) -> tuple[np.ndarray, np.ndarray]:

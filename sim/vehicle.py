@@ -21,30 +21,10 @@ from sim.frames import skew
 from sim.params import PlantCoefficients, VehicleParams
 
 
-def coriolis_vector(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
-    """C(nu_r) nu_r for a diagonal M (r_g = 0), C = C_RB + C_A in skew form.
-
-    C nu = [w x (M_v v); v x (M_v v) + w x (M_w w)] (m v x v = 0 lets M_v stand for A_v).
-    """
-    m1, m2, m3, m4, m5, m6 = vp.m_diag.tolist()
-    u, v, w, p, q, r = nu_r.tolist()
-    a1, a2, a3, b1, b2, b3 = m1 * u, m2 * v, m3 * w, m4 * p, m5 * q, m6 * r
-    return np.array(
-        [
-            q * a3 - r * a2,
-            r * a1 - p * a3,
-            p * a2 - q * a1,
-            v * a3 - w * a2 + q * b3 - r * b2,
-            w * a1 - u * a3 + r * b1 - p * b3,
-            u * a2 - v * a1 + p * b2 - q * b1,
-        ]
-    )
-
-
 def coriolis_matrix(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
     """C(nu_r) = C_RB + C_A as a matrix (Fossen 2011 eq. 6.43 and 6.55, r_g = 0).
 
-    An independent route to `coriolis_vector`, used by the tests.
+    An independent route to `model_terms`, used by the tests.
     """
     v, w = nu_r[:3], nu_r[3:]
     c_rb = np.zeros((6, 6))
@@ -60,37 +40,55 @@ def coriolis_matrix(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
     return c_rb + c_a
 
 
-def damping_diag(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
-    """Diagonal of D(nu_r) = diag(d_lin) + diag(d_quad) |nu_r|."""
-    return vp.d_lin_array + vp.d_quad_array * np.abs(nu_r)
-
-
 def damping_vector(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
-    """D(nu_r) nu_r."""
-    return damping_diag(vp, nu_r) * nu_r
+    """D(nu_r) nu_r with D(nu_r) = diag(d_lin) + diag(d_quad) |nu_r| (numpy, for the tests)."""
+    return (vp.d_lin_array + vp.d_quad_array * np.abs(nu_r)) * nu_r
 
 
 def restoring(vp: VehicleParams, R_nb: np.ndarray) -> np.ndarray:
-    """g(eta) = -[(W - B) R^T e_z; (W r_g - B r_b) x R^T e_z] (Fossen eq. 4.6): weight at
-    r_g = 0 and buoyancy at r_b, with R^T e_z the {N} down axis seen in {B}."""
-    dx, dy, dz = R_nb[2].tolist()
-    ax, ay, az = vp.restoring_arm.tolist()
-    net = vp.weight - vp.buoyancy
-    return np.array(
-        [-net * dx, -net * dy, -net * dz, az * dy - ay * dz, ax * dz - az * dx, ay * dx - ax * dy]
-    )
+    """g(eta) = -[(W - B) R^T e_z; (W r_g - B r_b) x R^T e_z] (Fossen eq. 4.6) with numpy: an
+    independent route to the g(eta) of `model_forces`, used by the tests."""
+    down_b = R_nb[2]
+    return -np.concatenate(((vp.weight - vp.buoyancy) * down_b, np.cross(vp.restoring_arm, down_b)))
+
+
+def model_forces(
+    pc: PlantCoefficients, nu: list[float], down_b: list[float], nu_damped: list[float]
+) -> list[float]:
+    """C(nu) nu + D(nu) nu_damped + g(eta), the model terms of eq. (10) plus restoring forces.
+
+    The one source of the model: the plant (nu_damped = nu), the inner loop (29)/(33)
+    (nu_damped = nu_d) and the current observer all call it, with the true or the nominal
+    coefficients. C(nu) nu = [w x (M_v v); v x (M_v v) + w x (M_w w)] for a diagonal M
+    (r_g = 0; m v x v = 0 lets M_v stand for A_v); D(nu) = diag(d_lin) + diag(d_quad) |nu|;
+    g(eta) = -[(W - B) d; (W r_g - B r_b) x d] with weight at r_g = 0, buoyancy at r_b and
+    d = R^T e_z, the {N} down axis seen in {B} (Fossen eq. 4.6). Written out in floats: on
+    6 numbers this is about 5x faster than numpy. The tests check it against
+    `coriolis_matrix`, `damping_vector` and `restoring`.
+    """
+    u, v, w, p, q, r = nu
+    n1, n2, n3, n4, n5, n6 = nu_damped
+    m1, m2, m3, m4, m5, m6 = pc.m
+    a1, a2, a3, b1, b2, b3 = m1 * u, m2 * v, m3 * w, m4 * p, m5 * q, m6 * r
+    (l1, l2, l3, l4, l5, l6), (k1, k2, k3, k4, k5, k6) = pc.d_lin, pc.d_quad
+    dx, dy, dz = down_b
+    nw = pc.net_weight
+    gx, gy, gz = pc.moment_arm
+    return [
+        q * a3 - r * a2 + (l1 + k1 * abs(u)) * n1 - nw * dx,
+        r * a1 - p * a3 + (l2 + k2 * abs(v)) * n2 - nw * dy,
+        p * a2 - q * a1 + (l3 + k3 * abs(w)) * n3 - nw * dz,
+        v * a3 - w * a2 + q * b3 - r * b2 + (l4 + k4 * abs(p)) * n4 + gz * dy - gy * dz,
+        w * a1 - u * a3 + r * b1 - p * b3 + (l5 + k5 * abs(q)) * n5 + gx * dz - gz * dx,
+        u * a2 - v * a1 + p * b2 - q * b1 + (l6 + k6 * abs(r)) * n6 + gy * dx - gx * dy,
+    ]
 
 
 def derivative(
     pc: PlantCoefficients, x: list[float], tau: list[float], current_n: list[float]
 ) -> list[float]:
-    """dx/dt of the plant, eq. (9a), (9b) (body form) and (10) plus g(eta).
-
-    Written out in floats: on 13 numbers this is about 5x faster than numpy. The tests check
-    it against `coriolis_matrix`, `damping_vector` and `restoring`.
-    """
+    """dx/dt of the plant, eq. (9a), (9b) (body form) and (10) plus g(eta), in floats."""
     _px, _py, _pz, qw, qx, qy, qz, u, v, w, p, q, r = x
-    m1, m2, m3, m4, m5, m6 = pc.m
     # R_nb from the quaternion
     r00 = 1 - 2 * (qy * qy + qz * qz)
     r01 = 2 * (qx * qy - qw * qz)
@@ -101,48 +99,22 @@ def derivative(
     r20 = 2 * (qx * qz - qw * qy)
     r21 = 2 * (qy * qz + qw * qx)
     r22 = 1 - 2 * (qx * qx + qy * qy)
-    # (9a): p_dot = R v_r + V_c
-    dpx = r00 * u + r01 * v + r02 * w + current_n[0]
-    dpy = r10 * u + r11 * v + r12 * w + current_n[1]
-    dpz = r20 * u + r21 * v + r22 * w + current_n[2]
-    # (9b): q_dot = q (x) (0, omega) / 2
-    dqw = 0.5 * (-qx * p - qy * q - qz * r)
-    dqx = 0.5 * (qw * p + qy * r - qz * q)
-    dqy = 0.5 * (qw * q + qz * p - qx * r)
-    dqz = 0.5 * (qw * r + qx * q - qy * p)
-    # C(nu_r) nu_r = [w x (M_v v); v x (M_v v) + w x (M_w w)]
-    a1, a2, a3 = m1 * u, m2 * v, m3 * w
-    b1, b2, b3 = m4 * p, m5 * q, m6 * r
-    c1 = q * a3 - r * a2
-    c2 = r * a1 - p * a3
-    c3 = p * a2 - q * a1
-    c4 = v * a3 - w * a2 + q * b3 - r * b2
-    c5 = w * a1 - u * a3 + r * b1 - p * b3
-    c6 = u * a2 - v * a1 + p * b2 - q * b1
-    # D(nu_r) nu_r
-    dl, dq = pc.d_lin, pc.d_quad
-    # g(eta) = -[(W - B) R^T e_z; (W r_g - B r_b) x R^T e_z]
-    nw = pc.net_weight
-    gx, gy, gz = pc.moment_arm
-    g1, g2, g3 = -nw * r20, -nw * r21, -nw * r22
-    g4 = -(gy * r22 - gz * r21)
-    g5 = -(gz * r20 - gx * r22)
-    g6 = -(gx * r21 - gy * r20)
-    mi = pc.m_inv
+    f1, f2, f3, f4, f5, f6 = model_forces(pc, x[7:], [r20, r21, r22], x[7:])
+    i1, i2, i3, i4, i5, i6 = pc.m_inv
     return [
-        dpx,
-        dpy,
-        dpz,
-        dqw,
-        dqx,
-        dqy,
-        dqz,
-        mi[0] * (tau[0] - c1 - (dl[0] + dq[0] * abs(u)) * u - g1),  # (10)
-        mi[1] * (tau[1] - c2 - (dl[1] + dq[1] * abs(v)) * v - g2),
-        mi[2] * (tau[2] - c3 - (dl[2] + dq[2] * abs(w)) * w - g3),
-        mi[3] * (tau[3] - c4 - (dl[3] + dq[3] * abs(p)) * p - g4),
-        mi[4] * (tau[4] - c5 - (dl[4] + dq[4] * abs(q)) * q - g5),
-        mi[5] * (tau[5] - c6 - (dl[5] + dq[5] * abs(r)) * r - g6),
+        r00 * u + r01 * v + r02 * w + current_n[0],  # (9a): p_dot = R v_r + V_c
+        r10 * u + r11 * v + r12 * w + current_n[1],
+        r20 * u + r21 * v + r22 * w + current_n[2],
+        0.5 * (-qx * p - qy * q - qz * r),  # (9b): q_dot = q (x) (0, omega) / 2
+        0.5 * (qw * p + qy * r - qz * q),
+        0.5 * (qw * q + qz * p - qx * r),
+        0.5 * (qw * r + qx * q - qy * p),
+        i1 * (tau[0] - f1),  # (10): nu_dot = M^-1 (tau - C nu - D nu - g)
+        i2 * (tau[1] - f2),
+        i3 * (tau[2] - f3),
+        i4 * (tau[3] - f4),
+        i5 * (tau[4] - f5),
+        i6 * (tau[5] - f6),
     ]
 
 

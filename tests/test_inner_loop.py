@@ -9,7 +9,7 @@ from sim.log import INDEX
 from sim.observer import ObserverState, step_observer
 from sim.params import Gains, VehicleParams
 from sim.runner import run
-from sim.vehicle import coriolis_vector, damping_vector, restoring, rk4_step
+from sim.vehicle import coriolis_matrix, damping_vector, restoring, rk4_step
 
 VP = VehicleParams()
 GAINS = Gains()
@@ -51,7 +51,7 @@ def test_observer_model_rows_match_the_vehicle_model():
         # a DVL reading equal to the estimate makes the innovation zero
         nxt = step_observer(VP, silent, s, v_r.copy(), omega, R, tau, dt)
         nu = np.concatenate((v_r, omega))
-        forces = tau - coriolis_vector(VP, nu) - damping_vector(VP, nu) - restoring(VP, R)
+        forces = tau - coriolis_matrix(VP, nu) @ nu - damping_vector(VP, nu) - restoring(VP, R)
         assert np.allclose((nxt.v_r_hat - v_r) / dt, forces[:3] / VP.m_diag[:3], atol=1e-10)
 
 

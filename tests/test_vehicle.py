@@ -10,10 +10,10 @@ from sim.params import VehicleParams
 from sim.vehicle import (
     allocate,
     coriolis_matrix,
-    coriolis_vector,
     damping_vector,
     derivative,
     kinetic_energy,
+    model_forces,
     restoring,
     rk4_step,
 )
@@ -34,10 +34,18 @@ def test_coriolis_is_skew_and_does_no_work():
         assert abs(nu @ C @ nu) < 1e-12
 
 
-def test_coriolis_vector_matches_matrix_form():
+def test_model_forces_match_the_matrix_form():
+    """The one model of plant, inner loop and observer: C(nu) nu + D(nu) nu_d + g(eta)."""
     for _ in range(100):
-        nu = random_nu(RNG)
-        assert np.allclose(coriolis_vector(VP, nu), coriolis_matrix(VP, nu) @ nu, atol=1e-12)
+        nu, nu_d = random_nu(RNG), random_nu(RNG)
+        R = rot_zyx(*RNG.uniform(-1, 1, 3))
+        expected = (
+            coriolis_matrix(VP, nu) @ nu
+            + (VP.d_lin_array + VP.d_quad_array * np.abs(nu)) * nu_d
+            + restoring(VP, R)
+        )
+        forces = model_forces(VP.plant, nu.tolist(), R[2].tolist(), nu_d.tolist())
+        assert np.allclose(forces, expected, atol=1e-12)
 
 
 def test_scalar_plant_derivative_matches_matrix_route():
