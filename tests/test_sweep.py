@@ -313,7 +313,7 @@ def test_resume_runs_only_what_is_missing_and_refuses_another_sweep(tmp_path, ca
     assert main(["sweep", str(path), "--workers", "2", "--out", str(out)]) == 0
     complete = (out / "runs.csv").read_text()
     lines = complete.splitlines(keepends=True)
-    cut = lines[:4] + [lines[4][:30]]  # 3 runs kept, a 4th cut short by a crash
+    cut = [*lines[:4], lines[4][:30]]  # 3 runs kept, a 4th cut short by a crash
     (out / "runs.csv").write_text("".join(cut))
     capsys.readouterr()
     assert main(["sweep", str(path), "--workers", "2", "--resume", "--out", str(out)]) == 0
