@@ -7,7 +7,9 @@ At time t = k dt a step applies the command, then runs
     guide      the path reference of the active mode (eq. 11-12, 15) and the heading target;
     control    outer loop (35)-(36), attitude (21)/(34), inner loop (33), thrust allocation;
     integrate  RK4 plant (9)-(10), diver, current, guidance state: the state at t + dt.
-Each stage is a pure function of frozen inputs that returns a frozen record. Only `sense`
+Each stage is a pure function of frozen inputs that returns an immutable record (a typed
+NamedTuple, built by keyword: a frozen dataclass costs 3x more to build, and these are built
+every step). Only `sense`
 reads the true diver, and the estimate, guidance and control stages see only what it
 measured. Outputs describe time t: the state before integration and the signals computed
 from it.
@@ -22,6 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 
@@ -83,8 +86,7 @@ class SimState:
     frozen_outputs: Outputs | None = None  # what the step that faulted reported
 
 
-@dataclass(frozen=True, slots=True)
-class Sensed:
+class Sensed(NamedTuple):
     """What the vehicle measures at t: its navigation (position, attitude and rates taken as
     known, as in the paper), the DVL, and the USBL events delivered in this step."""
 
@@ -98,8 +100,7 @@ class Sensed:
     last_ping_t: float
 
 
-@dataclass(frozen=True, slots=True)
-class Estimate:
+class Estimate(NamedTuple):
     tracker: TrackerState  # after the delivered fixes
     observer: ObserverState  # updated with the DVL at t and the last applied wrench
     p_t_hat: np.ndarray  # (3,) diver position estimate at t
@@ -107,14 +108,12 @@ class Estimate:
     new_fix: np.ndarray | None  # the last fix delivered in this step
 
 
-@dataclass(frozen=True, slots=True)
-class Guided:
+class Guided(NamedTuple):
     ref: PathReference
     psi_target: float  # rad, the heading the R3 mode asks for (before slewing)
 
 
-@dataclass(frozen=True, slots=True)
-class Control:
+class Control(NamedTuple):
     e_p: np.ndarray  # (3,) body, eq. (13)
     gamma_dot: float  # rad/s, eq. (36); zero outside R1
     R_e: np.ndarray  # attitude error, eq. (21)
