@@ -71,9 +71,8 @@ def run_batch(params_list: Sequence[SimParams]) -> list[BatchRun]:
 def batch_metrics(params_list: Sequence[SimParams]) -> list[dict[str, float] | str]:
     """sim.metrics.metrics of each run's log, or the error text of a run that faulted.
 
-    Only the columns the metrics read are kept while the batch runs (a quarter of the
-    memory of full logs); each run's metrics are computed on a full-width Log whose other
-    columns are NaN."""
+    Only the columns the metrics read (_METRIC_COLUMNS) are kept while the batch runs, a
+    third of the memory of full logs; reading another one raises KeyError."""
     params_list = list(params_list)
     runs = _simulate(params_list, _METRIC_COLUMNS)
     return [run.error if run.log is None else metrics(run.log, p)
@@ -96,8 +95,11 @@ class _Batch:
     def take(self, idx: np.ndarray):
         new = object.__new__(type(self))
         for name, value in vars(self).items():
-            per_run = isinstance(value, np.ndarray) and name not in self.shared
-            setattr(new, name, value[..., idx] if per_run else value)
+            if isinstance(value, _Batch):
+                value = value.take(idx)
+            elif isinstance(value, np.ndarray) and name not in self.shared:
+                value = value[..., idx]
+            setattr(new, name, value)
         new.refresh()
         return new
 
@@ -123,7 +125,6 @@ class _Consts(_Batch):
         self.n_steps = f([round(p.duration / p.dt) for p in ps])
         self.log_every = f([p.log_every for p in ps])
         self._plant(ps)
-        self._nominal(ps)
         self._gains(ps)
         self._guidance(ps)
         self._sensors(ps)
@@ -132,32 +133,16 @@ class _Consts(_Batch):
         self.refresh()
 
     def _plant(self, ps):
-        pcs = [p.vehicle.plant for p in ps]
-        self.m = _rows([pc.m for pc in pcs])
-        self.m_inv = _rows([pc.m_inv for pc in pcs])
-        self.d_lin = _rows([pc.d_lin for pc in pcs])
-        self.d_quad = _rows([pc.d_quad for pc in pcs])
-        self.neg_net = -np.array([pc.net_weight for pc in pcs])
-        arm = _rows([pc.moment_arm for pc in pcs])
-        self.arm_1, self.arm_2 = arm[_P1], arm[_P2]  # for the cross product of g(eta)
+        self.plant = _Model([p.vehicle.plant for p in ps])
+        self.nominal = _Model([p.nominal.plant for p in ps])
         self.f_max = np.array([p.vehicle.thruster_max_n for p in ps], float)
         self.f_min = np.array([p.vehicle.thruster_min_n for p in ps], float)
         self.alloc = ps[0].vehicle.allocation  # the thruster layout is not a parameter
         self.alloc_pinv = ps[0].vehicle.allocation_pinv
 
-    def _nominal(self, ps):
-        nv = [p.nominal for p in ps]
-        self.nm = _rows([v.m_diag for v in nv])
-        self.nd_lin = _rows([v.d_lin_array for v in nv])
-        self.nd_quad = _rows([v.d_quad_array for v in nv])
-        self.n_net = np.array([v.weight - v.buoyancy for v in nv])
-        self.n_arm = _rows([v.restoring_arm for v in nv])
-
     def _gains(self, ps):
         g = [p.gains for p in ps]
-        self.neg_kd_m = _rows(
-            [(-gi.kd_bandwidth * p.nominal.m_diag) for gi, p in zip(g, ps, strict=True)]
-        )
+        self.kd_m = _rows([gi.kd_bandwidth * p.nominal.m_diag for gi, p in zip(g, ps, strict=True)])
         self.k_p = np.array([gi.k_p for gi in g])
         self.kl2 = np.array([(gi.k_p / gi.lambda_p) ** 2 for gi in g])
         self.k_gamma = np.array([gi.k_gamma for gi in g])
@@ -367,12 +352,12 @@ def _quat_to_rot(q: np.ndarray) -> np.ndarray:
     return R.reshape(3, 3, -1)
 
 
-def _stack(*rows: np.ndarray, axis: int = 0) -> np.ndarray:
+def _stack(*rows: np.ndarray) -> np.ndarray:
     """np.stack of equal-shaped rows, without its overhead."""
     out = np.empty((len(rows), *rows[0].shape))
     for i, row in enumerate(rows):
         out[i] = row
-    return out if axis == 0 else np.moveaxis(out, 0, axis)
+    return out
 
 
 def _rt(R: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -389,6 +374,36 @@ def _dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
+class _Model(_Batch):
+    """sim.params.PlantCoefficients of each run, as (n, B) rows."""
+
+    def __init__(self, pcs):
+        self.m = _rows([pc.m for pc in pcs])
+        self.m_inv = _rows([pc.m_inv for pc in pcs])
+        self.d_lin = _rows([pc.d_lin for pc in pcs])
+        self.d_quad = _rows([pc.d_quad for pc in pcs])
+        self.net = np.array([pc.net_weight for pc in pcs])
+        arm = _rows([pc.moment_arm for pc in pcs])
+        self.arm_1, self.arm_2 = arm[_P1], arm[_P2]  # for the cross product of g(eta)
+
+
+def _model_forces(md: _Model, nu: np.ndarray, down: np.ndarray, nu_damped: np.ndarray):
+    """sim.vehicle.model_forces: C(nu) nu + D(nu) nu_damped + g(eta), (6, B), with down the
+    {N} down axis seen in {B} (the last row of R_nb)."""
+    f = _coriolis(md.m, nu) + (md.d_lin + md.d_quad * np.abs(nu)) * nu_damped
+    f[:3] -= md.net * down
+    f[3:] += md.arm_2 * down[_P1]
+    f[3:] -= md.arm_1 * down[_P2]
+    return f
+
+
+def _model_forces_linear(md: _Model, v: np.ndarray, omega: np.ndarray, down: np.ndarray):
+    """The first three rows of _model_forces(md, (v, omega), down, (v, omega))."""
+    a = md.m[:3] * v
+    f = omega[_P1] * a[_P2] - omega[_P2] * a[_P1] + (md.d_lin[:3] + md.d_quad[:3] * np.abs(v)) * v
+    return f - md.net * down
+
+
 def _coriolis(m: np.ndarray, nu: np.ndarray) -> np.ndarray:
     """C(nu_r) nu_r = [w x (M_v v); v x (M_v v) + w x (M_w w)] (sim.vehicle)."""
     a, b = m[:3] * nu[:3], m[3:] * nu[3:]
@@ -401,27 +416,25 @@ def _coriolis(m: np.ndarray, nu: np.ndarray) -> np.ndarray:
 # --- plant, eq. (9)-(10), and its RK4 step ---------------------------------------------------
 
 
-def _derivative(c: _Consts, x: np.ndarray, tau: np.ndarray, current: np.ndarray) -> np.ndarray:
-    """dx/dt of sim.vehicle.derivative, (13, B): (9a), (9b) and (10) plus g(eta)."""
+def _derivative(c: _Consts, x, tau, current, R: np.ndarray | None = None) -> np.ndarray:
+    """dx/dt of sim.vehicle.derivative, (13, B): (9a), (9b) and (10) plus g(eta). R is R_nb
+    of x's quaternion when the caller has it."""
     q, nu = x[3:7], x[7:13]
     qv, om = q[1:], nu[3:]
-    R = _quat_to_rot(q)
+    R = _quat_to_rot(q) if R is None else R
     dp = _r(R, nu[:3]) + current  # (9a)
     prod = qv * om
     dqw = 0.5 * (-prod[0] - prod[1] - prod[2])  # (9b)
     dqv = 0.5 * (q[0] * om + qv[_P1] * om[_P2] - qv[_P2] * om[_P1])
-    damping = (c.d_lin + c.d_quad * np.abs(nu)) * nu
-    R2 = R[2]
-    g = np.concatenate((c.neg_net * R2, -(c.arm_1 * R2[_P2] - c.arm_2 * R2[_P1])))
-    nu_dot = c.m_inv * (tau - _coriolis(c.m, nu) - damping - g)  # (10)
+    nu_dot = c.plant.m_inv * (tau - _model_forces(c.plant, nu, R[2], nu))  # (10)
     return np.concatenate((dp, dqw[None], dqv, nu_dot))
 
 
-def _rk4(c: _Consts, x: np.ndarray, tau: np.ndarray, current: np.ndarray) -> np.ndarray:
-    """sim.vehicle.rk4_step: tau and V_c held, the quaternion renormalised."""
+def _rk4(c: _Consts, x, tau, current, R: np.ndarray) -> np.ndarray:
+    """sim.vehicle.rk4_step: tau and V_c held, the quaternion renormalised; R is R_nb at x."""
     dt = c.dt
     h = 0.5 * dt
-    k1 = _derivative(c, x, tau, current)
+    k1 = _derivative(c, x, tau, current, R)
     k2 = _derivative(c, x + h * k1, tau, current)
     k3 = _derivative(c, x + h * k2, tau, current)
     k4 = _derivative(c, x + dt * k3, tau, current)
@@ -572,10 +585,8 @@ def _process_noise(q: np.ndarray, dt: np.ndarray) -> np.ndarray:
 
 def _observer(c: _Consts, s: _State, v_ground_b, omega, R) -> tuple[np.ndarray, np.ndarray]:
     """sim.observer.step_observer: forward Euler of the model-based current observer."""
-    m, vr, ch = c.nm, s.v_r_hat, s.c_hat
-    coriolis = omega[_P1] * m[_P2] * vr[_P2] - omega[_P2] * m[_P1] * vr[_P1]
-    damping = (c.nd_lin[:3] + c.nd_quad[:3] * np.abs(vr)) * vr
-    f = (s.tau[:3] - coriolis - damping + c.n_net * R[2]) / m[:3]
+    vr, ch = s.v_r_hat, s.c_hat
+    f = c.nominal.m_inv[:3] * (s.tau[:3] - _model_forces_linear(c.nominal, vr, omega, R[2]))
     y = v_ground_b - vr - _rt(R, ch)  # innovation y~ = v_g - v_r_hat - R^T V_c_hat
     return vr + c.dt * f + c.l1 * y, ch + c.l2 * _r(R, y)
 
@@ -668,7 +679,8 @@ def _attitude_error(c: _Consts, R: np.ndarray, psi_ref: np.ndarray):
     """R_e = R_v^T R_d with R_d = rot_z(psi_ref), eq. (21); V_Theta, eq. (23)/(26)."""
     cs, sn = np.cos(psi_ref), np.sin(psi_ref)
     R0, R1 = R[0], R[1]  # rows: R_e[:, 0] = R0 c + R1 s, R_e[:, 1] = -R0 s + R1 c
-    R_e = _stack(R0 * cs + R1 * sn, R0 * -sn + R1 * cs, R[2], axis=1)
+    R_e = np.empty_like(R)
+    R_e[:, 0], R_e[:, 1], R_e[:, 2] = R0 * cs + R1 * sn, R0 * -sn + R1 * cs, R[2]
     q = c.qqt
     v_theta = q[0] * (1.0 - R_e[0, 0]) + q[1] * (1.0 - R_e[1, 1]) + q[2] * (1.0 - R_e[2, 2])
     return R_e, v_theta
@@ -697,20 +709,9 @@ def _filtered_rate(c: _Consts, s: _State, k: int, nu_d: np.ndarray) -> np.ndarra
 def _inner_loop(c: _Consts, nu_d, nu_r_hat, R, nu_d_dot) -> np.ndarray:
     """tau = -K_d e_d [+ M nu_d_dot] + D(nu_r) nu_d + C(nu_r) nu_r + g(eta), eq. (29) / (33),
     with the nominal model."""
-    e_d = nu_r_hat - nu_d
-    dx, dy, dz = R[2]
-    ax, ay, az = c.n_arm
-    net = c.n_net
-    g = _stack(-net * dx, -net * dy, -net * dz, az * dy - ay * dz, ax * dz - az * dx,
-               ay * dx - ax * dy)  # fmt: skip
-    tau = (
-        c.neg_kd_m * e_d
-        + (c.nd_lin + c.nd_quad * np.abs(nu_r_hat)) * nu_d
-        + _coriolis(c.nm, nu_r_hat)
-        + g
-    )
+    tau = _model_forces(c.nominal, nu_r_hat, R[2], nu_d) - c.kd_m * (nu_r_hat - nu_d)
     if c.any_ff:
-        tau = np.where(c.use_ff, tau + c.nm * nu_d_dot, tau)
+        tau = np.where(c.use_ff, tau + c.nominal.m * nu_d_dot, tau)
     return tau
 
 
@@ -860,7 +861,7 @@ def _step(c: _Consts, s: _State, k: int, log: bool) -> tuple[np.ndarray, dict | 
         signals = _signals(c, s, signals)
 
     # integrate
-    x_next = _rk4(c, x, tau, s.current)
+    x_next = _rk4(c, x, tau, s.current, R)
     _advance_guidance(c, s, psi_target, gamma_dot)
     _step_diver(c, s, k, t)
     _step_current(c, s, k)
@@ -950,14 +951,32 @@ class _Store:
         self.data[c.run[mask], k // c.log_every[mask]] = rows[:, mask].T
 
     def log(self, run: int, n: int) -> Log:
+        data = self.data[run, : self.capacity[run]]
         if self.columns == COLUMNS:
-            data = self.data[run, : self.capacity[run]]
-        else:
-            data = np.full((self.capacity[run], len(COLUMNS)), np.nan)
-            data[:, [COLUMNS.index(name) for name in self.columns]] = self.data[
-                run, : self.capacity[run]
-            ]
-        return Log(data, max(int(self.capacity[run]), 1_000_000), n)
+            return Log(data, max(len(data), 1_000_000), n)
+        return _PartialLog(data, max(len(data), 1_000_000), n, self.columns)
+
+
+class _PartialLog(Log):
+    """A Log of some of the columns, for metrics; reading another column is a KeyError."""
+
+    def __init__(self, data: np.ndarray, max_rows: int, n: int, columns: tuple[str, ...]):
+        super().__init__(data, max_rows, n)
+        self.index = {name: i for i, name in enumerate(columns)}
+
+    def _at(self, name: str) -> int:
+        if name not in self.index:
+            raise KeyError(f"sim.batch keeps no column {name!r} for metrics (_METRIC_COLUMNS)")
+        return self.index[name]
+
+    def rows(self) -> np.ndarray:
+        raise KeyError("sim.batch keeps only the metrics' columns (_METRIC_COLUMNS)")
+
+    def column(self, name: str) -> np.ndarray:
+        return self.data[: self.n, self._at(name)]
+
+    def columns(self, *names: str) -> np.ndarray:
+        return self.data[: self.n, [self._at(name) for name in names]]
 
 
 def _simulate(ps: list[SimParams], columns: tuple[str, ...]) -> list[BatchRun]:
