@@ -13,8 +13,10 @@ For the next tool (`auv-sim tune`, the console's "evaluate over N seeds"):
 - `sim.sweep_report.summary_statistics(results)` reduces one configuration's results to
   median / p5 / p95 / worst of each metric and the fraction of runs within r_safe +- 0.5 m.
 
-The file format, the CLI and the outputs are described in the README ("Monte Carlo and
-sweeps") and in `examples/sweep_kp_lambda.toml`.
+Each chunk of runs is one batch of the numpy batch engine (`sim.batch.batch_metrics`),
+in local worker processes or Dask workers. The file format, the CLI and the outputs are
+described in the README ("Monte Carlo and sweeps") and in `examples/`; running on a
+cluster in docs/cluster.md.
 """
 
 from __future__ import annotations
@@ -42,20 +44,24 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from sim.batch import batch_metrics
 from sim.config import PRESETS, ConfigError, load, to_dict, validate
 from sim.log import write_atomic
-from sim.metrics import metrics
 from sim.params import SimParams
-from sim.runner import SimulationError, run
 
 Result = dict[str, float] | str  # a run's metrics, or the error text of a run that faulted
 Progress = Callable[[int, int], None]  # progress(runs done, runs in all)
 
-ENGINE = "scalar (sim.runner.run + sim.metrics.metrics per run)"
-STEP_COST_S = 1.0e-4  # one closed-loop step of ENGINE on one core (README: 93 us)
-TARGET_CHUNK_S = 2.0  # work per chunk: well above the per-task overhead of a pool or Dask
+ENGINE = "sim.batch.batch_metrics (numpy batch engine)"
+# Cost of a chunk of B runs of S steps in sim.batch: S * (STEP_COST_S + B * RUN_STEP_COST_S)
+# (one core of this machine: 0.93 s CPU for 2000 steps at B = 1, 2.03 s at B = 256).
+STEP_COST_S = 5e-4
+RUN_STEP_COST_S = 2e-6
+RUN_BYTES = 50_000  # memory of a run in a batch, plus ROW_BYTES per logged row
+ROW_BYTES = 250
+CHUNK_MEMORY_BYTES = 512 * 2**20  # per chunk, so per worker
+MAX_CHUNK = 512
 MIN_CHUNK_S = 1.0
-CHUNKS_PER_WORKER = 4  # fewer and larger chunks only when each would be under MIN_CHUNK_S
 RETRIES = 2  # resubmissions of a chunk whose worker died (Dask: retries= of submit)
 MAX_CONFIGS = 100_000
 CONNECT_TIMEOUT_S = 20  # to reach a Dask scheduler
@@ -65,33 +71,30 @@ CONNECT_TIMEOUT_S = 20  # to reach a Dask scheduler
 # Evaluating runs
 
 
-def _scalar_batch_metrics(params_list: Sequence[SimParams]) -> list[Result]:
-    """`batch_metrics` of sim/batch.py, on the scalar path until that engine lands."""
-    out: list[Result] = []
-    for params in params_list:
-        try:
-            out.append(metrics(run(params), params))
-        except SimulationError as error:
-            out.append(str(error))
-        except Exception as error:  # a run that faults is a row, not a crash of the sweep
-            out.append(f"{type(error).__name__}: {error}")
-    return out
-
-
 def evaluate_chunk(params_list: Sequence[SimParams]) -> list[Result]:
-    """The unit of work sent to a worker process or a Dask worker: one chunk of runs.
+    """The unit of work sent to a worker process or a Dask worker: one chunk of runs, in one
+    batch of sim.batch (a metrics dict per run, or the error text of a run that faulted).
 
     Module-level and importable (`sim.sweep.evaluate_chunk`), so workers that run the
-    project's image or venv unpickle it by reference.
+    project's image or venv unpickle it by reference. A numerical fault is that run's error
+    text (sim.batch); should the batch raise instead, its halves are run apart until the run
+    that raises is alone, and that run's row gets the exception's text.
     """
-    return _scalar_batch_metrics(params_list)
+    params_list = list(params_list)
+    try:
+        return batch_metrics(params_list)
+    except Exception as error:
+        if len(params_list) == 1:
+            return [f"{type(error).__name__}: {error}"]
+    half = len(params_list) // 2
+    return evaluate_chunk(params_list[:half]) + evaluate_chunk(params_list[half:])
 
 
 @lru_cache(maxsize=1)
 def metric_names() -> tuple[str, ...]:
     """The keys of `sim.metrics.metrics`, in its order (from a 0.1 s run of the defaults)."""
-    params = validate({"duration": 0.1})
-    return tuple(metrics(run(params), params))
+    (figures,) = batch_metrics([validate({"duration": 0.1})])
+    return tuple(figures)
 
 
 def available_cores() -> int:
@@ -103,15 +106,24 @@ def available_cores() -> int:
 
 
 def chunk_size(params_list: Sequence[SimParams], workers: int) -> int:
-    """Runs per chunk from the estimated cost: about TARGET_CHUNK_S of work, smaller if that
-    leaves fewer than CHUNKS_PER_WORKER chunks per worker, never under MIN_CHUNK_S."""
-    if not params_list:
+    """Runs per chunk (one batch of sim.batch) from the cost model above.
+
+    A batch costs about the same per step whatever its size up to a few hundred runs, so
+    chunks are as large as memory (CHUNK_MEMORY_BYTES, MAX_CHUNK) allows, in a multiple of
+    `workers` chunks of equal size so that the workers finish together; and, when the runs
+    are short, large enough for MIN_CHUNK_S of work.
+    """
+    n = len(params_list)
+    if not n:
         return 1
-    steps = sum(p.duration / p.dt for p in params_list) / len(params_list)
-    run_s = max(steps * STEP_COST_S, 1e-6)
-    size = math.ceil(TARGET_CHUNK_S / run_s)
-    balanced = math.ceil(len(params_list) / (CHUNKS_PER_WORKER * max(workers, 1)))
-    return max(1, min(size, max(balanced, math.ceil(MIN_CHUNK_S / run_s))))
+    steps = sum(p.duration / p.dt for p in params_list) / n
+    rows = sum(p.duration / p.dt / p.log_every for p in params_list) / n
+    cap = max(1, min(MAX_CHUNK, int(CHUNK_MEMORY_BYTES // (RUN_BYTES + rows * ROW_BYTES))))
+    workers = max(workers, 1)
+    size = math.ceil(n / (workers * math.ceil(n / (workers * cap))))
+    per_run_s = MIN_CHUNK_S / max(steps, 1.0) - STEP_COST_S
+    floor = math.ceil(per_run_s / RUN_STEP_COST_S) if per_run_s > 0 else 1
+    return max(1, min(n, cap, max(size, floor)))
 
 
 def _chunk_error(error: BaseException) -> str:
@@ -993,7 +1005,7 @@ def add_arguments(p) -> None:
     where = p.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     where.add_argument("--cluster", metavar="ADDRESS", help="Dask scheduler, tcp://HOST:8786")
-    p.add_argument("--chunk", type=int, help="runs per chunk (default: about 2 s of work)")
+    p.add_argument("--chunk", type=int, help="runs per chunk (default: from a cost estimate)")
     p.add_argument("--metric", help="metric of the heat map and table (default: the file's, "
                                      "else range_max_abs_error_m)")  # fmt: skip
     p.add_argument("--no-plot", action="store_true", help="skip sweep.png")

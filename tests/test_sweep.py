@@ -42,10 +42,10 @@ def _write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
 
 def test_monte_carlo_gives_the_numbers_of_auv_sim_run(tmp_path, capsys):
     """Seeds 3..5 of the paper preset: each runs.csv row equals metrics.json of `auv-sim run
-    --seed S` (3 chunks on 2 worker processes)."""
+    --seed S` (2 chunks on 2 worker processes)."""
     out = tmp_path / "mc"
     args = ["sweep", "--scenario", "paper", "--runs", "3", "--seed0", "3", "--duration", "40"]
-    assert main([*args, "--workers", "2", "--chunk", "1", "--out", str(out)]) == 0
+    assert main([*args, "--workers", "2", "--chunk", "2", "--out", str(out)]) == 0
     rows = _rows(out / "runs.csv")
     assert [(r["run"], r["config"], r["seed"]) for r in rows] == [
         ("0", "0", "3"),
@@ -70,7 +70,7 @@ def test_monte_carlo_gives_the_numbers_of_auv_sim_run(tmp_path, capsys):
     assert len(summary) == 1 and summary[0]["runs"] == "3" and summary[0]["errors"] == "0"
     assert (out / "sweep.png").stat().st_size > 10_000
     meta = json.loads((out / "sweep.json").read_text())
-    assert meta["status"] == "complete" and meta["executor"]["chunks"] == 3
+    assert meta["status"] == "complete" and meta["executor"]["chunks"] == 2
 
 
 GRID = """
@@ -202,7 +202,8 @@ def test_evaluate_returns_results_in_order_as_evaluate_chunk_does():
     bad = validate({**base, "duration": 2.0, "dt": 0.05, "vehicle": {"d_quad": [1e4] * 6}})
     seen = []
     results = evaluate([*params, bad], workers=2, chunk=1, progress=lambda d, n: seen.append(d))
-    assert json.dumps(results[:3]) == json.dumps(evaluate_chunk(params))  # nan == nan
+    alone = [evaluate_chunk([p])[0] for p in params]  # chunks of 1: batches of 1
+    assert json.dumps(results[:3]) == json.dumps(alone)  # json: nan == nan
     assert isinstance(results[3], str) and "numerical fault" in results[3]
     assert seen[0] == 0 and seen[-1] == 4 and seen == sorted(seen)
 
@@ -232,14 +233,18 @@ def test_summary_statistics_percentiles_worst_and_the_fraction_within_half_a_met
     assert math.isnan(summary_statistics([])["within_0.5m_fraction"])
 
 
-def test_chunks_hold_about_two_seconds_of_work_and_balance_the_workers():
+def test_chunks_are_large_batches_split_evenly_over_the_workers():
     base = to_dict(preset("paper").params)
-    long_runs = [validate({**base, "duration": 200.0})] * 1000  # about 2 s each
-    short_runs = [validate({**base, "duration": 5.0})] * 1000  # about 0.05 s each
-    assert chunk_size(long_runs, 2) == 1
-    assert chunk_size(short_runs, 2) == 40
-    assert chunk_size(short_runs[:40], 2) == 20  # 1 s, not fewer than 2 chunks per worker
-    assert chunk_size(short_runs[:10], 2) == 20
+
+    def runs(n, duration):
+        return [validate({**base, "duration": duration})] * n
+
+    assert chunk_size(runs(1000, 200.0), 2) == 500  # 2 chunks, one per worker
+    assert chunk_size(runs(1000, 200.0), 16) == 63  # 16 chunks
+    assert chunk_size(runs(20, 200.0), 2) == 10
+    assert chunk_size(runs(5000, 200.0), 2) == 500  # MAX_CHUNK 512: 10 chunks of 500
+    assert chunk_size(runs(1000, 3600.0), 2) == 56  # memory: at most 59 one-hour runs
+    assert chunk_size(runs(6, 4.0), 2) == 6  # 0.3 s of work in all: one chunk
 
 
 def test_progress_without_a_terminal_prints_plain_lines():

@@ -148,7 +148,7 @@ def test_chunks_of_a_lost_worker_are_run_again_elsewhere(cluster):
 
         remote = evaluate(params, cluster=cluster.address, chunk=1, progress=kill_when_busy)
     assert killed_busy and killed_busy[0] < len(params), "the worker was never killed mid-chunk"
-    local = evaluate(params, workers=2, chunk=6)
+    local = evaluate(params, workers=2, chunk=1)  # the same batches: the same bits
     assert repr(remote) == repr(local)  # repr: nan equals nan
     assert all(isinstance(r, dict) for r in remote)
 
