@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing
+import os
 import resource
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -75,6 +76,7 @@ def main() -> None:
             return pool.submit(fn, *a).result()
 
     print(f"paper scenario, {duration:g} s runs at dt = 0.01 s ({round(duration / 0.01)} steps)")
+    print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     print(f"idle worker (imports only): peak RSS {fresh(idle):.0f} MB")
     n_scalar = 1 if args.quick else 2
     cpu, peak = fresh(scalar_job, n_scalar, duration)

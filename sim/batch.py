@@ -404,13 +404,19 @@ def _model_forces_linear(md: _Model, v: np.ndarray, omega: np.ndarray, down: np.
     return f - md.net * down
 
 
+_C_X1, _C_Y1 = np.array([4, 5, 3, 1, 2, 0]), np.array([2, 0, 1, 2, 0, 1])  # q a3, r a1, ...
+_C_X2, _C_Y2 = np.array([5, 3, 4, 2, 0, 1]), np.array([1, 2, 0, 1, 2, 0])  # r a2, p a3, ...
+_C_B1, _C_B2 = np.array([5, 3, 4]), np.array([4, 5, 3])  # b3 b1 b2, b2 b3 b1
+
+
 def _coriolis(m: np.ndarray, nu: np.ndarray) -> np.ndarray:
-    """C(nu_r) nu_r = [w x (M_v v); v x (M_v v) + w x (M_w w)] (sim.vehicle)."""
-    a, b = m[:3] * nu[:3], m[3:] * nu[3:]
-    vel, om = nu[:3], nu[3:]
-    lin = om[_P1] * a[_P2] - om[_P2] * a[_P1]
-    ang = vel[_P1] * a[_P2] - vel[_P2] * a[_P1] + om[_P1] * b[_P2] - om[_P2] * b[_P1]
-    return np.concatenate((lin, ang))
+    """C(nu_r) nu_r = [w x (M_v v); v x (M_v v) + w x (M_w w)] (sim.vehicle.model_forces):
+    with a = M nu, rows q a3 - r a2, ... and v a3 - w a2 + q b3 - r b2, ..."""
+    ab = m * nu
+    x1, x2 = nu[_C_X1], nu[_C_X2]
+    c = x1 * ab[_C_Y1] - x2 * ab[_C_Y2]
+    c[3:] = c[3:] + x1[:3] * ab[_C_B1] - x2[:3] * ab[_C_B2]
+    return c
 
 
 # --- plant, eq. (9)-(10), and its RK4 step ---------------------------------------------------
