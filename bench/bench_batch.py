@@ -8,7 +8,7 @@ Each measurement runs in a fresh (spawned) process, so its peak RSS (ru_maxrss) 
 that process (the machine is shared); B = 1000 is two processes of 500 side by side and is
 timed in wall seconds, start to the last result. Runs/s are for runs of --duration seconds
 (dt 0.01 s). The engine is the one the sweeps use: `batch_metrics` (the metrics of each run;
-`run_batch` also keeps every run's full log, LOG_MB_PER_RUN below per 200 s run).
+`run_batch` also keeps every run's full log, 1.3 MB per 200 s run).
 """
 
 from __future__ import annotations
@@ -21,7 +21,12 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 
-LOG_MB_PER_RUN = 20001 // 10 * 83 * 8 / 1e6  # rows x columns x 8 bytes of a 200 s log
+
+def _log_mb_per_run(duration: float) -> float:
+    """rows x columns x 8 bytes of a full log (log_every 10)."""
+    from sim.log import COLUMNS
+
+    return (round(duration / 0.01) // 10 + 1) * len(COLUMNS) * 8 / 1e6
 
 
 def _params(n: int, first_seed: int, duration: float):
@@ -102,7 +107,7 @@ def main() -> None:
         f"1000 runs: {wall:.1f} s wall, {cpu:.1f} s CPU in the two processes"
         f" ({[f'{r[1]:.1f}' for r in results]} s wall each)"
     )
-    print(f"run_batch also keeps full logs: {LOG_MB_PER_RUN * duration / 200:.2f} MB per run")
+    print(f"run_batch also keeps full logs: {_log_mb_per_run(duration):.2f} MB per run")
     assert not any(r[3] for r in results)
 
 

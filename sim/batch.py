@@ -992,6 +992,10 @@ def _simulate(ps: list[SimParams], columns: tuple[str, ...]) -> list[BatchRun]:
     s = _State(ps, c)
     store = _Store.of(c, columns)
     results: list[BatchRun | None] = [None] * len(ps)
+    if (idle := c.n_steps <= 0).any():  # no step: the runner's empty log
+        for j in np.flatnonzero(idle):
+            results[j] = BatchRun(store.log(int(j), 0), None)
+        c, s = c.take(np.flatnonzero(~idle)), s.take(np.flatnonzero(~idle))
     k = 0
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # as float code: silent
         while c.n:
