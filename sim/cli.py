@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from sim import sweep
+from sim import sweep, tune
 from sim.config import PRESETS, ConfigError, load, to_dict, validate
 from sim.log import write_atomic
 from sim.metrics import metrics, metrics_json
@@ -43,6 +43,7 @@ def _parser() -> argparse.ArgumentParser:
     v = sub.add_parser("validate", help="check a scenario file")
     v.add_argument("file")
     sweep.add_arguments(sub.add_parser("sweep", help="Monte Carlo runs and parameter sweeps"))
+    tune.add_arguments(sub.add_parser("tune", help="search gains (optuna) for an objective"))
     return parser
 
 
@@ -116,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "sweep":
             return sweep.command(args)
+        if args.command == "tune":
+            return tune.command(args)
         return _run(args)
     except ConfigError as error:
         print(f"auv-sim: {error}", file=sys.stderr)
