@@ -292,9 +292,8 @@ class _State(_Batch):
         """One block of draws per run and source (zeros for runs that do not use it)."""
         self.usbl_block = np.full(c.n, -1)
         self.usbl_draws = np.zeros((4, _BLOCK, c.n))
-        sources = (Source.DIVER, Source.CURRENT, Source.DVL)
-        used = c.any_wander or c.any_varying or c.any_dvl
-        self.step_draws = {s: np.zeros((3, _BLOCK, c.n)) for s in sources} if used else {}
+        used = {Source.DIVER: c.any_wander, Source.CURRENT: c.any_varying, Source.DVL: c.any_dvl}
+        self.step_draws = {s: np.zeros((3, _BLOCK, c.n)) for s, u in used.items() if u}
 
     def take(self, idx):
         new = super().take(idx)
