@@ -727,12 +727,12 @@ def _limit_ratio(c: _Consts, f: np.ndarray, runs=slice(None)) -> np.ndarray:
 
 def _allocate(c: _Consts, tau: np.ndarray):
     """sim.vehicle.allocate: f = B^+ tau; past a limit keep the moments, scale the forces."""
-    f = _matvec(c.alloc_pinv, tau)
+    f = c.alloc_pinv @ tau
     ratio = _limit_ratio(c, f)
     cut = np.flatnonzero(ratio > 1.0)
     if cut.size:
         f = f.copy()
-        f_moment = _matvec(c.alloc_pinv[:, 3:], tau[3:, cut])
+        f_moment = c.alloc_pinv[:, 3:] @ tau[3:, cut]
         moment_ratio = _limit_ratio(c, f_moment, cut)
         f_force = f[:, cut] - f_moment
         f_max, f_min = c.f_max[cut], c.f_min[cut]
@@ -741,16 +741,7 @@ def _allocate(c: _Consts, tau: np.ndarray):
             scales = np.where(f_force != 0.0, room / f_force, np.inf)
             scaled = f_moment + np.minimum(1.0, scales.min(axis=0)) * f_force
             f[:, cut] = np.where(moment_ratio >= 1.0, f_moment / moment_ratio, scaled)
-    return f, _matvec(c.alloc, f), ratio
-
-
-def _matvec(A: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """A v for each run, (n, m) x (m, B), summed in column order: not BLAS, whose rounding
-    would depend on B and make a run's bits depend on its batch."""
-    out = A[:, :1] * v[0]
-    for j in range(1, A.shape[1]):
-        out = out + A[:, j : j + 1] * v[j]
-    return out
+    return f, c.alloc @ f, ratio
 
 
 # --- integrate: guidance, diver and current --------------------------------------------------

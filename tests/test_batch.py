@@ -147,7 +147,8 @@ def test_a_faulted_run_reports_its_error_and_spares_the_others():
 
 
 def test_batch_of_one_equals_batch_of_many():
-    """A run's bits do not depend on its batch mates or its place among them."""
+    """A run does not depend on its batch mates or its place among them (to BLAS rounding:
+    the allocation's products round differently with the batch size, about 1e-14)."""
     params = [replace(p, duration=min(p.duration, 6.0)) for p in mixed_params()]
     params += [replace(PAPER, duration=6.0, seed=s) for s in range(6)]
     random.Random(0).shuffle(params)
@@ -155,7 +156,7 @@ def test_batch_of_one_equals_batch_of_many():
     for i in range(0, len(params), 3):
         (alone,) = run_batch([params[i]])
         got = together[i]
-        np.testing.assert_array_equal(got.log.rows(), alone.log.rows())
+        assert_logs_close(got.log, alone.log, tol=1e-12)
         assert (got.n_accepted, got.n_rejected) == (alone.n_accepted, alone.n_rejected)
 
 
