@@ -10,10 +10,13 @@ DVL noise, acceleration feed-forward) are masks, and each variant is computed on
 run in the batch uses it.
 
 Equivalence with the scalar loop: each stage is written element-wise in the scalar code's
-order of operations, so most signals agree to the last bit; the 3x3 and 6x6 matrix products
-(BLAS in the scalar code) and numpy's atan2/asin/acos differ by an ulp or so. Random numbers
-are read from sim.streams by (seed, source, index) as the scalar loop reads them, a block
-(streams.BLOCK draws) at a time per run; sources a run does not use are never drawn.
+order of operations (the first step's signals agree to the last bit); the matrix products
+(BLAS on both sides, with other kernels) and numpy's atan2/asin/acos differ by an ulp, and
+these differences circulate in the closed loop at about 1e-13 relative over 200 s. The
+decisions (ping due, fix gate, thrust cut, speed limit, depth bound, fault) are the scalar
+code's comparisons on those values. Random numbers are read from sim.streams by (seed,
+source, index) as the scalar loop reads them, a block (streams.BLOCK draws) at a time per
+run; sources a run does not use are never drawn.
 
 Runs advance in lock step k = 0, 1, ..., each with its own dt (t = k dt). A run leaves the
 batch when it reaches its n_steps or faults (sim.loop's _fault, the runner's error text);
