@@ -56,7 +56,10 @@ _MOTION = {DiverMotion.CONSTANT: 0, DiverMotion.WANDER: 1, DiverMotion.SCRIPTED:
 @dataclass(frozen=True)
 class BatchRun:
     """One run of a batch: its log (None if it faulted) or the runner's error text, and the
-    tracker's fix counts at the end (at the fault for a faulted run)."""
+    tracker's fix counts at the end (before the faulting step for a faulted run).
+
+    The logs of one batch are views into one array (runs x rows x columns): keeping one log
+    keeps that array; copy `log.data` to keep a few runs of a large batch."""
 
     log: Log | None
     error: str | None
