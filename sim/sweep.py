@@ -195,16 +195,24 @@ class _LocalPool:
 class _DaskCluster:
     """Chunks submitted to an existing Dask distributed scheduler, streamed back as done."""
 
-    def __init__(self, address: str):
+    def __init__(self, cluster):
+        """`cluster`: a scheduler address (connected here, closed at the end) or a
+        `distributed.Client` the caller owns (left open, for many calls in a row)."""
         from distributed import Client
 
-        self.address = address
-        try:
-            self.client = Client(address, timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False)
-        except (OSError, TimeoutError) as error:
-            raise ExecutionError(f"cannot reach the Dask scheduler at {address}: {error}") from None
+        self._own = isinstance(cluster, str)
+        if self._own:
+            try:
+                self.client = Client(cluster, timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False)
+            except (OSError, TimeoutError) as error:
+                raise ExecutionError(
+                    f"cannot reach the Dask scheduler at {cluster}: {error}"
+                ) from None
+        else:
+            self.client = cluster
         info = self.client.scheduler_info()
         self.workers = sum(w.get("nthreads", 1) for w in info.get("workers", {}).values())
+        address = info.get("address", cluster if self._own else "?")
         self.where = f"Dask cluster {address} ({self.workers} worker threads)"
         self._futures: list = []
 
@@ -235,7 +243,8 @@ class _DaskCluster:
     def close(self, abort: bool) -> None:
         if abort and self._futures:
             self.client.cancel(self._futures)
-        self.client.close()
+        if self._own:
+            self.client.close()
 
 
 class ExecutionError(RuntimeError):
@@ -258,7 +267,7 @@ def execute(
     deliver: Deliver,
     *,
     workers: int | None = None,
-    cluster: str | None = None,
+    cluster=None,
     chunk: int | None = None,
     progress: Progress | None = None,
     started: Callable[[Execution], None] | None = None,
@@ -299,22 +308,27 @@ def execute(
 def evaluate(
     params_list: Sequence[SimParams],
     workers: int | None = None,
-    cluster: str | None = None,
+    cluster=None,
     progress: Progress | None = None,
     chunk: int | None = None,
 ) -> list[Result]:
     """Evaluate runs with the sweep's chunked executor; one result per params, in order.
 
-    Each result is the `sim.metrics.metrics` dict of that run (exactly what `auv-sim run`
-    with the same params gives) or, for a run that faulted, its error text (a str).
+    Each result is the `sim.metrics.metrics` dict of that run (what `auv-sim run` with the
+    same params gives, to about 1e-13 relative: a chunk is one batch of sim.batch) or, for a
+    run that faulted, its error text (a str). The same params and chunks give the same bits
+    on any executor.
 
     - `workers`: local worker processes (default: every core this process may use);
-    - `cluster`: a Dask scheduler address such as "tcp://10.0.0.5:8786" (then `workers`
-      is ignored; chunks run on the cluster's workers and are retried if one is lost);
+    - `cluster`: a Dask scheduler address such as "tcp://10.0.0.5:8786", or a connected
+      `distributed.Client` (kept open: connect once for many calls); `workers` is then
+      ignored, chunks run on the cluster's workers and are run again if one is lost;
     - `progress(done, total)`: called with the number of runs finished, after each chunk
       (e.g. a `ConsoleProgress`);
-    - `chunk`: runs per chunk (default: from the estimated cost, see `chunk_size`).
+    - `chunk`: runs per chunk (default: `chunk_size`, from the cost and memory estimate).
 
+    Local workers are started by multiprocessing's forkserver, which imports the caller's
+    main module: call this from a module or under `if __name__ == "__main__":`.
     Ctrl-C (KeyboardInterrupt) stops the workers and propagates. Raises ExecutionError if
     the cluster cannot be reached.
     """

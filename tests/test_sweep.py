@@ -40,6 +40,7 @@ def _write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
     return path
 
 
+@pytest.mark.slow  # about 5 s alone, 13 s on a loaded machine
 def test_monte_carlo_gives_the_numbers_of_auv_sim_run(tmp_path, capsys):
     """Seeds 3..5 of the paper preset: each runs.csv row equals metrics.json of `auv-sim run
     --seed S` (2 chunks on 2 worker processes)."""
@@ -263,6 +264,7 @@ def test_the_example_sweep_files_are_valid():
         assert len(sweep.configs) in (9, 200)
 
 
+@pytest.mark.slow  # about 5 s alone, 10 s on a loaded machine
 def test_ctrl_c_keeps_the_finished_runs_and_writes_their_summary(tmp_path):
     """SIGINT to the whole process group, as a terminal sends it: exit 130, the finished rows
     kept (runs.csv sorted), summary and png written, every worker process gone."""

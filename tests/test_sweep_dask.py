@@ -161,3 +161,15 @@ def test_an_unreachable_scheduler_is_a_clear_error(capsys, tmp_path, monkeypatch
     err = capsys.readouterr().err
     assert f"cannot reach the Dask scheduler at {address}" in err and "Traceback" not in err
     assert not (tmp_path / "out" / "runs.csv").exists()
+
+
+def test_evaluate_on_a_client_the_caller_keeps_open(cluster):
+    from distributed import Client
+
+    base = to_dict(preset("paper").params)
+    params = [validate({**base, "duration": 2.0, "seed": s}) for s in range(4)]
+    local = evaluate(params, workers=2, chunk=2)
+    with Client(cluster.address, set_as_default=False) as client:
+        for _ in range(2):  # one connection for many calls (as a tuner would)
+            assert repr(evaluate(params, cluster=client, chunk=2)) == repr(local)
+        assert client.status == "running"
