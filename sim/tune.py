@@ -466,11 +466,19 @@ def setup_from(args) -> Setup:
         value = getattr(args, flag)
         if value is not None and not low <= value <= high:
             problems.append(f"--{flag.replace('_', '-')} = {value}: must be in {low}..{high}")
+    gains: list[str] = []
+    ranges: dict[str, tuple[float, float, bool]] = {}
+    try:
+        gains = parse_gains(args.gains)
+        ranges = parse_ranges(args.range or [], gains)
+    except TuneError as error:
+        problems += error.problems
+    try:
+        objective = parse_objective(args.objective, args.penalty)
+    except TuneError as error:
+        problems += error.problems
     if problems:
         raise TuneError("arguments", problems)
-    gains = parse_gains(args.gains)
-    ranges = parse_ranges(args.range or [], gains)
-    objective = parse_objective(args.objective, args.penalty)
     scenario = load(args.scenario)
     params = scenario.params
     if args.duration is not None:
@@ -685,8 +693,8 @@ def scenario_toml(setup: Setup, values: dict[str, float], header: Sequence[str])
     params = setup.params_for(values)
     base_preset = setup.source if setup.source in PRESETS else _file_preset(setup.source)
     changed = _differences(to_dict(params), to_dict(load(base_preset).params))
-    changed.pop("seed", None)  # the seed of `auv-sim run` stays the preset's unless asked
-    changed.setdefault("gains", {}).update(values)
+    others = {k: v for k, v in changed.get("gains", {}).items() if k not in values}
+    changed["gains"] = {**values, **others}  # the tuned gains first, in --gains order
     lines = [f"# {line}" if line else "#" for line in header]
     lines += [
         f"preset = {_toml_value(base_preset)}",
@@ -783,6 +791,8 @@ def holdout_table(
         lines.append(
             f"  {d.gain:40s}" + "".join(f"{sets[k][0][d.gain]:>{width}.4g}" for k in names)
         )
+    if len(names) == 2:
+        lines.append(paired_line(setup, sets[names[0]][1], sets[names[1]][1]))
     # holdout.csv
     from sim.sweep_report import summary_columns
 
@@ -799,6 +809,19 @@ def holdout_table(
              *(_cell(float(stats[k].get(c, math.nan))) for c in columns)]
         )  # fmt: skip
     return "\n".join(lines), buffer.getvalue()
+
+
+def paired_line(setup: Setup, defaults: Sequence, tuned: Sequence) -> str:
+    """Seed by seed (the same seeds: a paired comparison) of the range max error."""
+    metric = "range_max_abs_error_m"
+    a = setup.objective.run_values(defaults, metric)
+    b = setup.objective.run_values(tuned, metric)
+    lower, higher = int(np.sum(b < a)), int(np.sum(b > a))
+    diff = float(np.median(b - a)) if len(a) else math.nan
+    return (
+        f"  seed by seed, the tuned gains' range max |error| is lower on {lower} and higher on "
+        f"{higher} of {len(a)} seeds (median difference {diff:+.3f} m)"
+    )
 
 
 def _short(v: float) -> str:
@@ -869,9 +892,15 @@ def command(args) -> int:
     trials written, 2 for bad arguments (nothing written)."""
     setup = setup_from(args)
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise TuneError("arguments", [f"--out {out}: exists and is not a directory"])
     tty = sys.stderr.isatty()
     if args.cluster:
-        workers = _cluster_threads(args.cluster)
+        try:
+            workers = _cluster_threads(args.cluster)
+        except sweep.ExecutionError as error:
+            print(f"auv-sim: {error}", file=sys.stderr)
+            return 2
         where = f"Dask cluster {args.cluster} ({workers} worker threads)"
     else:
         workers = args.workers or sweep.available_cores()
@@ -988,4 +1017,7 @@ def _holdout(setup: Setup, best: TrialRecord, evaluate, out: Path) -> list[str]:
     write_atomic(out / "holdout.csv", text.encode())
     defaults, tuned = (setup.objective.value(rs)[0] for rs in split)
     seeds = f"{setup.holdout[0]}..{setup.holdout[-1]}"
-    return [f"held-out seeds {seeds}: objective {tuned:.6g} (the scenario's gains: {defaults:.6g})"]
+    return [
+        f"held-out seeds {seeds}: objective {tuned:.6g} (the scenario's gains: {defaults:.6g})",
+        paired_line(setup, *split).strip(),
+    ]

@@ -263,3 +263,15 @@ def test_tiny_tune_through_the_cli(tmp_path, capsys):
     again = tmp_path / "again"
     assert main([*argv, "--holdout", "0", "--out", str(again)]) == 0
     assert (again / "trials.csv").read_text() == (out / "trials.csv").read_text()
+
+
+def test_an_unreachable_scheduler_is_a_clear_error_and_writes_nothing(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.setattr(sweep, "CONNECT_TIMEOUT_S", 1)
+    out = tmp_path / "t"
+    argv = ["tune", "--gains", "k_p", "--cluster", "tcp://127.0.0.1:9", "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in err and "Traceback" not in err
+    assert not out.exists()
