@@ -521,20 +521,21 @@ def _failed_runs(results: Sequence[sweep.Result]) -> int:
     )
 
 
-def _cluster_threads(address: str) -> int:
+def _connect(address: str):
+    """One client for the whole tune (every batch and the held-out check use it)."""
     from distributed import Client
 
     try:
-        client = Client(address, timeout=f"{sweep.CONNECT_TIMEOUT_S}s", set_as_default=False)
+        return Client(address, timeout=f"{sweep.CONNECT_TIMEOUT_S}s", set_as_default=False)
     except (OSError, TimeoutError) as error:
         raise sweep.ExecutionError(
             f"cannot reach the Dask scheduler at {address}: {error}"
         ) from None
-    try:
-        info = client.scheduler_info()
-        return max(1, sum(w.get("nthreads", 1) for w in info.get("workers", {}).values()))
-    finally:
-        client.close()
+
+
+def _threads(client) -> int:
+    info = client.scheduler_info()
+    return max(1, sum(w.get("nthreads", 1) for w in info.get("workers", {}).values()))
 
 
 def startup_trials(setup: Setup) -> int:
@@ -812,15 +813,24 @@ def holdout_table(
 
 
 def paired_line(setup: Setup, defaults: Sequence, tuned: Sequence) -> str:
-    """Seed by seed (the same seeds: a paired comparison) of the range max error."""
-    metric = "range_max_abs_error_m"
-    a = setup.objective.run_values(defaults, metric)
-    b = setup.objective.run_values(tuned, metric)
+    """Seed by seed (the same seeds: a paired comparison), the range max error, over the
+    seeds where both gain sets converged."""
+
+    def errors(results: Sequence) -> np.ndarray:
+        return np.array(
+            [math.nan if isinstance(r, str) else r.get("range_max_abs_error_m", math.nan)
+             for r in results], dtype=float)  # fmt: skip
+
+    a, b = errors(defaults), errors(tuned)
+    both = np.isfinite(a) & np.isfinite(b)
+    a, b = a[both], b[both]
+    if not a.size:
+        return "  seed by seed: no held-out seed on which both gain sets converged"
     lower, higher = int(np.sum(b < a)), int(np.sum(b > a))
-    diff = float(np.median(b - a)) if len(a) else math.nan
     return (
         f"  seed by seed, the tuned gains' range max |error| is lower on {lower} and higher on "
-        f"{higher} of {len(a)} seeds (median difference {diff:+.3f} m)"
+        f"{higher} of the {a.size} seeds where both converged (median difference "
+        f"{float(np.median(b - a)):+.3f} m)"
     )
 
 
@@ -894,13 +904,24 @@ def command(args) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise TuneError("arguments", [f"--out {out}: exists and is not a directory"])
-    tty = sys.stderr.isatty()
     if args.cluster:
         try:
-            workers = _cluster_threads(args.cluster)
+            client = _connect(args.cluster)
         except sweep.ExecutionError as error:
             print(f"auv-sim: {error}", file=sys.stderr)
             return 2
+        try:
+            return _command(args, setup, out, client)
+        finally:
+            client.close()
+    return _command(args, setup, out, None)
+
+
+def _command(args, setup: Setup, out: Path, client) -> int:
+    """The tune, on `client` (a connected distributed.Client) or local worker processes."""
+    tty = sys.stderr.isatty()
+    if client is not None:
+        workers = _threads(client)
         where = f"Dask cluster {args.cluster} ({workers} worker threads)"
     else:
         workers = args.workers or sweep.available_cores()
@@ -927,10 +948,10 @@ def command(args) -> int:
 
     def evaluate(params_list: list[SimParams], label: str) -> list[sweep.Result]:
         if not tty:
-            return sweep.evaluate(params_list, workers=args.workers, cluster=args.cluster)
+            return sweep.evaluate(params_list, workers=args.workers, cluster=client)
         with sweep.ConsoleProgress(label) as progress:
             return sweep.evaluate(
-                params_list, workers=args.workers, cluster=args.cluster, progress=progress
+                params_list, workers=args.workers, cluster=client, progress=progress
             )
 
     records: list[TrialRecord] = []

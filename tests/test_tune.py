@@ -275,3 +275,37 @@ def test_an_unreachable_scheduler_is_a_clear_error_and_writes_nothing(
     err = capsys.readouterr().err
     assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_paired_line_counts_the_seeds_where_both_converged():
+    setup = tune.setup_from(_args("--gains", "k_p"))
+    defaults = [_result(range_max_abs_error_m=e) for e in (0.5, 0.6, math.nan, 0.8)]
+    tuned = [_result(range_max_abs_error_m=e) for e in (0.4, 0.7, 0.3)] + ["faulted"]
+    line = tune.paired_line(setup, defaults, tuned)
+    assert "lower on 1 and higher on 1 of the 2 seeds where both converged" in line
+    assert "(median difference +0.000 m)" in line
+
+
+def _args(*argv):
+    from sim.cli import _parser
+
+    return _parser().parse_args(["tune", *argv])
+
+
+def test_best_toml_of_a_scenario_file_keeps_its_fields_and_preset(tmp_path):
+    scenario = tmp_path / "my.toml"
+    scenario.write_text(
+        'preset = "strong_current"\nseed = 4\n[diver]\nv0_n = [0.05, 0.05, 0.0]\n'
+        "[gains]\nk_omega = 1.5\nk_p = 0.2\n"
+    )
+    setup = tune.setup_from(_args("--scenario", str(scenario), "--gains", "lambda_p,k_p"))
+    assert setup.defaults == {"lambda_p": 0.5, "k_p": 0.2}
+    best = tmp_path / "best.toml"
+    best.write_text(tune.scenario_toml(setup, {"lambda_p": 0.61, "k_p": 0.3}, ["made here"]))
+    text = best.read_text()
+    assert text.startswith("# made here\n") and 'preset = "strong_current"' in text
+    assert text.index("lambda_p = 0.61") < text.index("k_p = 0.3") < text.index("k_omega")
+    params = load(str(best)).params
+    assert (params.gains.lambda_p, params.gains.k_p, params.gains.k_omega) == (0.61, 0.3, 1.5)
+    assert params.diver.v0_n == (0.05, 0.05, 0.0) and params.seed == 4
+    assert params.current.v_n == preset("strong_current").params.current.v_n
