@@ -1012,7 +1012,7 @@ def add_arguments(p) -> None:
     """The `sweep` subcommand's arguments (sim/cli.py wires them in)."""
     p.add_argument("file", nargs="?", help="a sweep file (TOML/JSON/YAML); see README")
     p.add_argument("--scenario", help="Monte Carlo of a preset or scenario file (no sweep file)")
-    p.add_argument("--runs", type=int, help="seeds per configuration (overrides the file's)")
+    p.add_argument("--runs", type=int, help="seeds per configuration (the file's; else 100)")
     p.add_argument("--seed0", type=int, help="first seed (default 0, or the file's)")
     p.add_argument("--duration", type=float, help="seconds (overrides the scenario)")
     p.add_argument("--out", default="sweep", help="output directory (default: sweep)")

@@ -330,3 +330,21 @@ def test_resume_runs_only_what_is_missing_and_refuses_another_sweep(tmp_path, ca
     assert main(["sweep", str(other), "--resume", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "is not from this sweep: line 8 (6, 3, 7, 0.3, 0.0) is not a run of it" in err
+
+
+def test_a_batch_that_raises_is_split_down_to_the_run_that_raises(monkeypatch):
+    import sim.sweep
+
+    base = to_dict(preset("paper").params)
+    params = [validate({**base, "duration": 0.5, "seed": s}) for s in range(5)]
+    real = sim.sweep.batch_metrics
+
+    def flaky(batch):
+        if any(p.seed == 3 for p in batch):
+            raise ValueError("a bug in the engine")
+        return real(batch)
+
+    monkeypatch.setattr(sim.sweep, "batch_metrics", flaky)
+    results = evaluate_chunk(params)
+    assert results[3] == "ValueError: a bug in the engine"
+    assert [isinstance(r, dict) for r in results] == [True, True, True, False, True]
