@@ -46,6 +46,13 @@ def idle() -> float:
     return _peak_mb()
 
 
+def warm() -> None:
+    """Import the engine and hold the worker a moment (so that a second one starts)."""
+    import sim.batch  # noqa: F401
+
+    time.sleep(1.0)
+
+
 def batch_job(n: int, first_seed: int, duration: float) -> tuple[float, float, float, int]:
     """(CPU s, wall s, peak RSS MB, faulted runs) of batch_metrics over n runs."""
     from sim.batch import batch_metrics
@@ -93,8 +100,8 @@ def main() -> None:
         print(f"{b:6d} {b / cpu:9.2f} {b / cpu / scalar_rate:9.1f} {cpu:8.2f} {peak:12.0f}")
         assert not faults
     with ProcessPoolExecutor(2, mp_context=spawn) as pool:
-        pool.submit(idle).result()  # both workers up before the clock starts
-        pool.submit(idle).result()
+        for started in [pool.submit(warm) for _ in range(2)]:
+            started.result()  # both workers up and imported before the clock starts
         wall = time.perf_counter()
         jobs = [pool.submit(batch_job, 500, seed, duration) for seed in (0, 500)]
         results = [job.result() for job in jobs]
@@ -103,10 +110,10 @@ def main() -> None:
     peak = max(r[2] for r in results)
     print(f"{1000:6d} {1000 / wall:9.2f} {1000 / wall / scalar_rate:9.1f} {cpu:8.2f} {peak:12.0f}"
           "  (2 processes x 500, wall time; peak RSS per process)")  # fmt: skip
-    print(
-        f"1000 runs: {wall:.1f} s wall, {cpu:.1f} s CPU in the two processes"
-        f" ({[f'{r[1]:.1f}' for r in results]} s wall each)"
-    )
+    each = ", ".join(f"{r[0]:.1f} s CPU in {r[1]:.1f} s" for r in results)
+    print(f"1000 runs: {wall:.1f} s wall ({each}; load average {os.getloadavg()[0]:.2f})")
+    slowest = max(r[0] for r in results)
+    print(f"  on two idle cores the wall would be about the larger CPU time, {slowest:.1f} s")
     print(f"run_batch also keeps full logs: {_log_mb_per_run(duration):.2f} MB per run")
     assert not any(r[3] for r in results)
 
