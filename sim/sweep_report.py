@@ -228,28 +228,42 @@ def _within(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
     ax.set_title("Converged and then within r_safe ± 0.5 m")
 
 
-def _cdf(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
-    configs = sweep.configs
-    cmap = matplotlib_cmap()
-    label = len(configs) <= 10
-    for i, config in enumerate(configs):
-        errors = np.sort(_range_errors(results.get(config.id, [])))
-        if not errors.size:
-            continue
-        finite = errors[np.isfinite(errors)]
-        if not finite.size:
-            continue
+CDF_LINES = 12  # configurations drawn one CDF each; beyond, all runs pooled
+
+
+def _ecdf(ax, errors: np.ndarray, **style) -> None:
+    """Empirical CDF; an infinite value (faulted, never converged) is never reached."""
+    errors = np.sort(errors)
+    finite = errors[np.isfinite(errors)]
+    if finite.size:
         x = np.concatenate(([finite[0]], finite))
         y = np.arange(finite.size + 1) / errors.size  # from 0 at the first value
-        color = cmap(i / max(len(configs) - 1, 1))
-        ax.step(x, y, where="post", color=color, lw=1.2 if label else 0.6,
-                label=f"{config.id}: {config.label}" if label else None)  # fmt: skip
+        ax.step(x, y, where="post", **style)
+
+
+def _cdf(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
+    configs = sweep.configs
+    if len(configs) <= CDF_LINES:
+        cmap = matplotlib_cmap()
+        for i, config in enumerate(configs):
+            _ecdf(ax, _range_errors(results.get(config.id, [])), lw=1.2,
+                  color=cmap(i / max(len(configs) - 1, 1)),
+                  label=f"{config.id}: {config.label}")  # fmt: skip
+        ax.set_title("CDF per configuration (faulted or never converged: never reached)")
+    else:
+        per_config = [_range_errors(results.get(c.id, [])) for c in configs]
+        pooled = np.concatenate([e for e in per_config if e.size] or [np.empty(0)])
+        worst = np.asarray([e.max() for e in per_config if e.size])
+        _ecdf(ax, pooled, color="k", lw=1.5, label="all runs")
+        _ecdf(ax, worst, color="tab:red", lw=1.2, label="worst seed of each configuration")
+        ax.set_title(
+            f"CDF over {len(configs)} configurations (faulted, unconverged: never reached)"
+        )
     ax.axvline(BAND_M, color="g", ls="--", lw=1)
     ax.set_xlabel("range max |error| after convergence, m")
-    ax.set_ylabel("fraction of runs")
+    ax.set_ylabel("fraction")
     ax.set_ylim(0, 1.02)
-    ax.set_title("CDF per configuration (faulted or never converged: never reached)")
-    if label and ax.get_legend_handles_labels()[0]:
+    if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7, loc="lower right")
 
 
