@@ -229,11 +229,11 @@ def test_ctrl_c_keeps_the_finished_trials(tmp_path, monkeypatch, capsys):
 
 @pytest.mark.slow
 def test_tiny_tune_through_the_cli(tmp_path, capsys):
-    """3 trials x 2 seeds of 20 s (an objective defined before convergence), 2 held-out seeds:
+    """3 trials x 2 seeds of 10 s (an objective defined before convergence), 2 held-out seeds:
     best.toml validates and runs, its gains are in the ranges, the files are complete, and
     the same command gives the same trials."""
     argv = ["tune", "--scenario", "paper", "--gains", "k_p,observer_l2", "--range",
-            "k_p=0.1:0.6", "--trials", "3", "--seeds", "2", "--duration", "20", "--objective",
+            "k_p=0.1:0.6", "--trials", "3", "--seeds", "2", "--duration", "10", "--objective",
             "mean(current_estimate_error_final_mps) + mean(thruster_saturation_fraction)",
             "--workers", "2"]  # fmt: skip
     out = tmp_path / "t"
