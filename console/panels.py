@@ -42,6 +42,7 @@ from console.tuning import (
     USBL_MODELS,
     USBL_SLIDERS,
     Bounded,
+    EvaluationPanel,
     ParamSlider,
     PolarVector,
 )
@@ -197,6 +198,7 @@ class ControlPanel:
             self._add_param_sliders(GUIDANCE_SLIDERS, params)
         with self.gui.add_folder("Alarms"):
             self._add_param_sliders(ALARM_SLIDERS, params)
+        self.evaluation = EvaluationPanel(self.gui, self.actions.params, self.scenarios, self.base)
 
     def _add_environment(self, params: SimParams) -> None:
         with self.gui.add_folder("Ocean current"):
@@ -386,3 +388,4 @@ class ControlPanel:
         events = render_events(list(session.events)[-EVENTS_SHOWN:])
         if events != self._events_html:
             self.events.content = self._events_html = events
+        self.evaluation.refresh(session)

@@ -5,17 +5,40 @@ before it becomes a command: not a finite number -> rejected, outside [lo, hi] -
 A `ParamSlider` edits one `SimParams` field over that field's own range
 (`sim.config.field_range`), narrowed where the range is far wider than useful. Vector
 values (current, diver swimming, dragged positions) are entered as bounded components.
+
+`EvaluationPanel` is the Tuning tab's "Evaluate over N seeds": the session's settings and
+the scenario's default gains on the same seeds, run by `console.evaluation` in a background
+process, shown as a table and a figure that stay (marked stale once the settings change).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import html
 import math
-from dataclasses import dataclass
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
+import viser
 
-from sim.config import field_range
-from sim.params import UsblModel
+from console.evaluation import (
+    EvalRequest,
+    Evaluator,
+    Job,
+    JobState,
+    JobStatus,
+    Outcome,
+    evaluated,
+    shared_evaluator,
+)
+from sim.config import Scenario, field_range
+from sim.params import SimParams, UsblModel
+
+if TYPE_CHECKING:
+    from console.session import Session
 
 SEABED_DEPTH_M = 45.0  # drawn seabed; dragged objects stay between surface and seabed
 AREA_HALF_WIDTH_M = 150.0  # dragged objects stay within +-this north and east
@@ -188,3 +211,374 @@ def clamp_position(p: object) -> tuple[float, float, float] | None:
         return None
     parts = [bound.clamp(x) for bound, x in zip(POSITION, p, strict=True)]
     return None if None in parts else (parts[0], parts[1], parts[2])
+
+
+# -- evaluation over many seeds (the Tuning tab's "Evaluate over N seeds") ----------------
+
+SEEDS = Bounded("Seeds", 5, 200, 5, "seeds 0 .. N-1; both gain sets meet the same ones")
+SEEDS_DEFAULT = 50
+DURATION_MIN_S = 10.0
+DURATION_STEP_S = 10.0
+
+
+def duration_bounds(scenario_duration: float) -> Bounded:
+    """From 10 s (quick, but convergence takes about 30 s) up to the scenario's duration."""
+    return Bounded(
+        "Duration [s]",
+        DURATION_MIN_S,
+        max(scenario_duration, DURATION_MIN_S),
+        DURATION_STEP_S,
+        "simulated time per run, from t = 0",
+    )
+
+
+INTRO = (
+    "Runs the session's settings (gains, r_safe, World tab) from t = 0 on N seeds, beside "
+    "the scenario's default gains on the same seeds, in a background process. Gestures, "
+    "drags and the run so far are not part of it."
+)
+
+
+def _gain_changes(candidate: SimParams, defaults: SimParams) -> list[str]:
+    """'k_p 0.3 (0.25)' for each gain that differs from the defaults."""
+    out = []
+    for f in dataclasses.fields(candidate.gains):
+        a, b = getattr(candidate.gains, f.name), getattr(defaults.gains, f.name)
+        if a != b:
+            out.append(f"{f.name} {_num(a)} ({_num(b)})")
+    return out
+
+
+def _changed(old: SimParams, new: SimParams, prefix: str = "") -> list[str]:
+    """Dotted paths of the fields that differ between two params (nested dataclasses)."""
+    out: list[str] = []
+    for f in dataclasses.fields(old):
+        a, b = getattr(old, f.name), getattr(new, f.name)
+        if a == b:
+            continue
+        if dataclasses.is_dataclass(a) and dataclasses.is_dataclass(b):
+            out += _changed(a, b, f"{prefix}{f.name}.")  # type: ignore[arg-type]
+        else:
+            out.append(prefix + f.name)
+    return out
+
+
+def _num(x: object) -> str:
+    if isinstance(x, float):
+        return f"{x:.3g}"
+    if isinstance(x, tuple):
+        return "(" + ", ".join(_num(v) for v in x) + ")"
+    return str(getattr(x, "value", x))
+
+
+def _fmt(v: float, scale: float = 1.0, digits: int = 2) -> str:
+    if math.isinf(v):
+        return "never"
+    if math.isnan(v):
+        return "—"
+    return f"{v * scale:.{digits}f}"
+
+
+_FONT = "font-family:Inter,Helvetica,sans-serif"
+_MUTED, _TEXT = "#8795a1", "#e8edf1"
+_CAND, _DEF = "#2bb3c0", "#ffb000"  # as console.evaluation's figure
+_WARN, _RED, _OK = "#ffb000", "#ff4d4f", "#2fbf71"
+_CELL = "text-align:right;white-space:nowrap;vertical-align:top;"
+
+
+def _rows(c: dict[str, float], d: dict[str, float], better: int, worse: int, n: int) -> list:
+    """(label, candidate, defaults, which is better: 'c', 'd' or '') rows of the table."""
+
+    def pair(key: str, scale: float = 1.0, digits: int = 2, higher_better: bool = False):
+        a, b = c.get(key, math.nan), d.get(key, math.nan)
+        best = ""
+        if not (math.isnan(a) or math.isnan(b)) and a != b:
+            best = "c" if (a > b) == higher_better else "d"
+        return _fmt(a, scale, digits), _fmt(b, scale, digits), best
+
+    def section(title: str, name: str, stats: tuple[str, ...], scale=1.0, digits=2) -> None:
+        rows.append((f"<b>{title}</b>", "", "", ""))
+        for stat in stats:
+            rows.append((f"&nbsp;&nbsp;{stat}", *pair(f"{name}_{stat}", scale, digits)))
+
+    rows: list = []
+    section("Range max error after convergence [m]", "range_max_abs_error_m",
+            ("p5", "median", "p95", "worst"))  # fmt: skip
+    within = pair("within_0.5m_fraction", 100.0, 0, higher_better=True)
+    rows.append(("<b>Within r_safe ± 0.5 m</b> [% of seeds]", *within))
+    section("RMS range error [m]", "range_rmse_m", ("median", "p95"))
+    section("Convergence time [s]", "convergence_time_s", ("median", "p95"), 1.0, 1)
+    section("Saturated steps [%]", "thruster_saturation_fraction", ("median", "p95"), 100.0, 1)
+    verdict = "c" if better > worse else "d" if worse > better else ""
+    rows.append(
+        ("<b>Lower max error</b> (same seed)", f"{better} / {n}", f"{worse} / {n}", verdict)
+    )
+
+    def never(stats: dict[str, float]) -> str:
+        converged = round(stats.get("converged_fraction", 0.0) * n)
+        return str(n - converged - round(stats.get("errors", 0.0)))
+
+    rows.append(("<b>Never converged</b>", never(c), never(d), ""))
+    rows.append(("<b>Faulted</b>", f"{c['errors']:.0f}", f"{d['errors']:.0f}", ""))
+    return rows
+
+
+def render_outcome(request: EvalRequest, outcome: Outcome, stale: bool) -> tuple[str, str]:
+    """(table HTML, figure HTML) of a finished evaluation; dimmed when stale."""
+    n = len(request.seeds)
+    changes = _gain_changes(request.candidate, request.defaults)
+    what = "; ".join(changes) if changes else "the defaults themselves"
+    seeds = f"seeds {request.seeds[0]}–{request.seeds[-1]}" if n > 1 else f"seed {request.seeds[0]}"
+    cells = []
+    for label, a, b, best in _rows(outcome.candidate_stats, outcome.defaults_stats,
+                                   outcome.better, outcome.worse, n):  # fmt: skip
+        style_a = "font-weight:700;color:#fff" if best == "c" else ""
+        style_b = "font-weight:700;color:#fff" if best == "d" else ""
+        cells.append(
+            f"<tr><td style='padding:1px 4px 1px 0;color:#c4ccd3'>{label}</td>"
+            f"<td style='{_CELL}padding:1px 4px;{style_a}'>{a}</td>"
+            f"<td style='{_CELL}padding:1px 6px 1px 4px;{style_b}'>{b}</td></tr>"
+        )
+    dim = "opacity:0.45;" if stale else ""
+    table = (
+        f"<div style='{_FONT};font-size:11.5px;color:{_TEXT};{dim}'>"
+        f"<div style='color:{_MUTED};margin-bottom:4px'>{html.escape(request.scenario)}, "
+        f"{seeds}, {request.duration:g} s each. Session's gains: {html.escape(what)} "
+        "(default in brackets).</div>"
+        "<table style='width:100%;border-collapse:collapse;font-variant-numeric:tabular-nums'>"
+        f"<tr><th></th><th style='text-align:right;color:{_CAND};padding:0 4px'>session</th>"
+        f"<th style='text-align:right;color:{_DEF};padding:0 6px 0 4px'>defaults</th></tr>"
+        + "".join(cells)
+        + "</table></div>"
+    )
+    figure = (
+        f"<div style='{dim}'><img alt='distribution of the range max error' "
+        f"src='{outcome.png_data_url}' style='width:100%;border-radius:4px;margin-top:4px'>"
+        "</div>"
+    )
+    return table, figure
+
+
+def _box(text: str, color: str) -> str:
+    return (
+        f"<div style='{_FONT};margin:2px 0;padding:5px 8px;border-radius:6px;"
+        f"background:{color}1f;border:1px solid {color}88;font-size:12px;color:{_TEXT}'>"
+        f"{text}</div>"
+    )
+
+
+def _line(text: str) -> str:
+    return f"<div style='{_FONT};font-size:12px;color:#c4ccd3;margin:2px 0'>{text}</div>"
+
+
+class EvaluationPanel:
+    """The Tuning tab's "Evaluate over N seeds" folder of one session.
+
+    The buttons' callbacks (viser's thread pool) only queue a job on the console's
+    `Evaluator` (never waiting on it); `refresh` (the session's tick, at the status rate)
+    shows the job's progress and result, marks a result stale when the settings it was
+    computed for change, and cancels a job in flight when they change (it keeps a result
+    that went stale: changing the gains back makes it current again). One lock guards the
+    job between the two; GUI writes happen in `refresh` only.
+    """
+
+    def __init__(
+        self,
+        gui: viser.GuiApi,
+        params: Callable[[], SimParams],
+        scenarios: dict[str, Scenario],
+        scenario: Scenario,
+        evaluator: Evaluator | None = None,
+    ) -> None:
+        self._params = params
+        self._scenarios = scenarios
+        self._scenario = scenario
+        self.evaluator = evaluator if evaluator is not None else shared_evaluator()
+        self._lock = threading.Lock()
+        self.job: Job | None = None
+        self.result: tuple[EvalRequest, Outcome] | None = None  # the latest finished one
+        self.notice = ""  # an ignored or refused press, shown in the status line
+        self._shown: tuple = ()
+        self._stale_for: list[str] | None = None  # fields changed since the result
+        self._params_seen: SimParams | None = None
+        self._key_seen: SimParams | None = None
+        bounds = duration_bounds(scenario.params.duration)
+        self._duration_hi = bounds.hi
+        with gui.add_folder("Evaluate over seeds"):
+            gui.add_html(_line(f"<span style='color:{_MUTED}'>{INTRO}</span>"))
+            self.seeds = gui.add_slider(
+                SEEDS.label, SEEDS.lo, SEEDS.hi, SEEDS.step, SEEDS_DEFAULT, hint=SEEDS.hint
+            )
+            self.duration = gui.add_slider(
+                bounds.label, bounds.lo, bounds.hi, bounds.step, bounds.hi, hint=bounds.hint
+            )
+            self.evaluate_button = gui.add_button(
+                self._button_label(SEEDS_DEFAULT), icon=viser.Icon.CHART_HISTOGRAM
+            )
+            self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+            self.cancel_button = gui.add_button(
+                "Cancel evaluation", icon=viser.Icon.PLAYER_STOP, color="red", visible=False
+            )
+            self.status = gui.add_html("")
+            self.stale = gui.add_html("")
+            self.table = gui.add_html("")
+            self.figure = gui.add_html("")
+        self.evaluate_button.on_click(lambda _: self.press_evaluate())
+        self.cancel_button.on_click(lambda _: self.press_cancel())
+
+    @staticmethod
+    def _button_label(n: int) -> str:
+        return f"Evaluate over {n} seeds"
+
+    def _seeds(self) -> int:
+        n = SEEDS.clamp(self.seeds.value)
+        return SEEDS_DEFAULT if n is None else round(n)
+
+    def _duration(self) -> float:
+        bounds = duration_bounds(self._duration_hi)
+        value = bounds.clamp(self.duration.value)
+        return bounds.hi if value is None else value
+
+    # -- callbacks (any thread) ----------------------------------------------------------
+
+    def press_evaluate(self) -> None:
+        with self._lock:
+            job = self.job
+            if job is not None and job.status().in_flight:
+                self.notice = (
+                    "An evaluation of this session is already "
+                    f"{job.status().state.value}: this press was ignored (one at a time; "
+                    "Cancel it to start another)."
+                )
+                return
+            params = self._params()
+            scenario = self._scenario
+            base = self._scenarios.get(scenario.name, scenario)
+            request = EvalRequest(
+                candidate=params,
+                defaults=replace(params, gains=base.params.gains),
+                seeds=tuple(range(self._seeds())),
+                duration=self._duration(),
+                scenario=scenario.name,
+            )
+            submitted = self.evaluator.submit(request)
+            if isinstance(submitted, str):
+                self.notice = f"Not started: {html.escape(submitted)}."
+                return
+            self.job, self.notice = submitted, ""
+
+    def press_cancel(self) -> None:
+        with self._lock:
+            if self.job is not None:
+                self.job.cancel("cancelled")
+
+    # -- the session's tick ----------------------------------------------------------------
+
+    def refresh(self, session: Session) -> None:
+        with self._lock:
+            self._scenario = session.scenario
+            job = self.job
+            if job is not None:
+                job.touch()
+            self._follow_settings(session.params)
+            status = job.status() if job is not None else None
+            if status is not None and status.in_flight:
+                changed = _changed(evaluated(job.request.candidate), self._key_seen)
+                if changed:
+                    job.cancel("the settings changed (" + ", ".join(changed[:3]) + ")")
+                    status = job.status()
+            done = status is not None and status.state is JobState.DONE and status.outcome
+            if done and (self.result is None or self.result[1] is not status.outcome):
+                self.result = (job.request, status.outcome)
+                self._stale_for = None
+            self._show(status, session)
+
+    def _follow_settings(self, params: SimParams) -> None:
+        """Note the evaluated settings (seed, duration, alarms aside) when they change."""
+        if params is self._params_seen:
+            return
+        self._params_seen = params
+        self._key_seen = evaluated(params)
+
+    def _show(self, status: JobStatus | None, session: Session) -> None:
+        n = self._seeds()
+        if self.evaluate_button.label != self._button_label(n):
+            self.evaluate_button.label = self._button_label(n)
+        if session.scenario.params.duration != self._duration_hi:
+            self._set_duration_range(session.scenario.params.duration)
+        in_flight = status is not None and status.in_flight
+        if self.progress.visible != in_flight:
+            self.progress.visible = in_flight
+        if self.cancel_button.visible != in_flight:
+            self.cancel_button.visible = in_flight
+        if in_flight:
+            value = round(100 * status.progress, 1)
+            if self.progress.value != value:
+                self.progress.value = value
+        text = self._status_text(status)
+        if self.status.content != text:
+            self.status.content = text
+        self._show_result()
+
+    def _set_duration_range(self, duration: float) -> None:
+        """Another scenario: the duration runs up to its duration, and starts there."""
+        bounds = duration_bounds(duration)
+        self._duration_hi = bounds.hi
+        self.duration.max = bounds.hi
+        self.duration.value = bounds.hi
+
+    def _status_text(self, status: JobStatus | None) -> str:
+        notice = _box(self.notice, _WARN) if self.notice else ""
+        if status is None:
+            return notice
+        request = self.job.request if self.job is not None else None
+        n = len(request.seeds) if request else 0
+        sides = f"{n} seeds × {request.duration:g} s" if request else ""
+        if status.state is JobState.QUEUED:
+            ahead = "next in line" if status.place == 1 else f"number {status.place} in line"
+            text = _line(f"Waiting ({ahead}: other sessions' evaluations come first)…")
+        elif status.state is JobState.RUNNING:
+            both = " + the defaults" if status.runs > n else ""
+            if status.progress >= 0.999:
+                doing = "drawing the figure"
+            else:
+                doing = f"{100 * status.progress:.0f} % (≈ {math.floor(status.progress * n)} / {n})"
+                if status.progress > 0.05:
+                    left = status.elapsed_s * (1 - status.progress) / status.progress
+                    doing += f", about {left:.0f} s left"
+            text = _line(f"Running {sides}{both}: {doing} · {status.elapsed_s:.0f} s")
+        elif status.state is JobState.DONE and status.outcome is not None:
+            o = status.outcome
+            cached = (
+                ", defaults from the cache" if o.runs_computed < 2 * n and o.runs_computed else ""
+            )
+            text = _line(
+                f"<span style='color:{_OK}'>Done</span>: {sides} in {status.elapsed_s:.1f} s "
+                f"({o.runs_computed} runs simulated{cached}). Stays until the settings change."
+            )
+        elif status.state is JobState.CANCELLED:
+            text = _line(f"Evaluation stopped: {html.escape(status.error)}.")
+        else:
+            text = _box(f"<b>Evaluation failed.</b> {html.escape(status.error)}", _RED)
+        return text + notice
+
+    def _show_result(self) -> None:
+        if self.result is None:
+            return
+        request, outcome = self.result
+        stale = _changed(evaluated(request.candidate), self._key_seen)
+        shown = (outcome, bool(stale))
+        if stale != self._stale_for:
+            self._stale_for = stale
+            banner = ""
+            if stale:
+                fields = ", ".join(stale[:4]) + (" …" if len(stale) > 4 else "")
+                banner = _box(
+                    f"<b>Stale</b>: {html.escape(fields)} changed since this evaluation. "
+                    "Press Evaluate for the current settings (or change them back).",
+                    _WARN,
+                )
+            self.stale.content = banner
+        if shown != self._shown:
+            self._shown = shown
+            self.table.content, self.figure.content = render_outcome(request, outcome, bool(stale))

@@ -120,3 +120,36 @@ def test_the_camera_follows_the_diver_then_the_auv(browser: Browser, server: Con
     finally:
         for page in pages:
             page.close()
+
+
+@pytest.mark.slow
+def test_browser_evaluates_the_gains_over_seeds(browser: Browser, server: ConsoleServer) -> None:
+    """Tuning tab: fewest seeds, shortest duration, Evaluate; the progress, then the table and
+    the figure of both gain sets appear in the page."""
+    page = open_viser_page(browser, server.url, ready_text="Diver gestures", timeout_s=60)
+    try:
+        session = the_session(server)
+        page.get_by_role("tab", name="Tuning").click()
+        for label in ("Seeds", "Duration [s]"):
+            thumb = slider_thumb(page, label)
+            thumb.focus()
+            thumb.press("Home")
+        evaluate = page.get_by_role("button", name="Evaluate over 5 seeds")
+        evaluate.wait_for(state="visible")
+        assert wait_until(lambda: session.params.gains.k_p is not None)
+        evaluate.click()
+        page.get_by_text("Done", exact=True).first.wait_for(state="visible", timeout=60_000)
+        figure = page.get_by_role("img", name="distribution of the range max error")
+        figure.wait_for(state="visible")
+        assert figure.evaluate("img => img.naturalWidth") > 300
+        for text in ("session", "defaults", "median", "Range max error after convergence [m]"):
+            assert page.get_by_text(text, exact=True).first.is_visible(), text
+        assert (
+            "5 seeds × 10 s"
+            in page.get_by_text("Done", exact=True).first.locator("xpath=..").inner_text()
+        )
+        figure.scroll_into_view_if_needed()
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "console_evaluation_browser.png"))
+    finally:
+        page.close()
