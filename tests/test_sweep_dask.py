@@ -86,15 +86,19 @@ class LoopbackCluster:
                 time.sleep(0.2)
 
     def stop(self) -> None:
-        for process in reversed(self.processes):
-            if process.poll() is None:
-                os.killpg(process.pid, signal.SIGTERM)
-        for process in self.processes:
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(process.pid, signal.SIGKILL)
-                process.wait(timeout=10)
+        """The workers first (a worker stopped after its scheduler waits for it to answer),
+        then the scheduler; SIGKILL for whatever has not exited 10 s after SIGTERM."""
+        scheduler, workers = self.processes[:1], self.processes[1:]
+        for group in (workers, scheduler):
+            for process in group:
+                if process.poll() is None:
+                    os.killpg(process.pid, signal.SIGTERM)
+            for process in group:
+                try:
+                    process.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    os.killpg(process.pid, signal.SIGKILL)
+                    process.wait(timeout=10)
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +120,7 @@ def test_a_sweep_on_the_cluster_writes_what_the_local_run_writes(cluster, tmp_pa
         "seeds = 3\nseed0 = 2\n[overrides]\nduration = 4\n[grid]\ngains.k_p = [0.2, 0.4]\n"
     )
     local, remote = tmp_path / "local", tmp_path / "remote"
-    common = ["sweep", str(sweep_file), "--chunk", "2"]
+    common = ["sweep", str(sweep_file), "--chunk", "2", "--no-plot"]
     assert main([*common, "--workers", "2", "--out", str(local)]) == 0
     assert main([*common, "--cluster", cluster.address, "--out", str(remote)]) == 0
     for name in ("runs.csv", "summary.csv"):
