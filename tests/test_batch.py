@@ -79,7 +79,7 @@ def test_scalar_replica_is_the_runner():
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(900)  # 30 s on two idle cores; 3 min was seen under a load of 9
+@pytest.mark.timeout(900)  # 65 s seen at a load average of 2, 184 s at 9
 def test_paper_20_seeds_200_s():
     """The acceptance test of the issue: metrics 1e-9 relative, positions 1e-9 m over 200 s,
     the same accepted/rejected fix counts."""
