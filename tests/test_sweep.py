@@ -348,3 +348,27 @@ def test_a_batch_that_raises_is_split_down_to_the_run_that_raises(monkeypatch):
     results = evaluate_chunk(params)
     assert results[3] == "ValueError: a bug in the engine"
     assert [isinstance(r, dict) for r in results] == [True, True, True, False, True]
+
+
+@pytest.mark.slow  # about 4 s alone, 8 s on a loaded machine
+def test_a_local_worker_that_dies_loses_no_run():
+    """SIGKILL to a worker process of the pool once the first chunk is back: the pool is
+    rebuilt, the chunks not delivered run again, and every result is the undisturbed one."""
+    import psutil
+
+    base = to_dict(preset("paper").params)
+    params = [validate({**base, "duration": 2.0, "seed": s}) for s in range(8)]
+    killed = []
+
+    def kill_a_worker(done: int, total: int) -> None:
+        if done and not killed:
+            forkserver_children = [
+                p for c in psutil.Process().children() for p in c.children()
+            ]  # the pool's workers are the forkserver's children
+            if forkserver_children:
+                forkserver_children[0].kill()
+                killed.append(forkserver_children[0].pid)
+
+    disturbed = evaluate(params, workers=2, chunk=1, progress=kill_a_worker)
+    assert killed
+    assert json.dumps(disturbed) == json.dumps(evaluate(params, workers=2, chunk=1))
