@@ -65,6 +65,7 @@ MIN_CHUNK_S = 1.0
 RETRIES = 2  # resubmissions of a chunk whose worker died (Dask: retries= of submit)
 MAX_CONFIGS = 100_000
 CONNECT_TIMEOUT_S = 20  # to reach a Dask scheduler
+WORKERS_TIMEOUT_S = 120  # for a first worker to join it (chunks are sized by the workers)
 
 
 # ---------------------------------------------------------------------------------------
@@ -211,6 +212,14 @@ class _DaskCluster:
         else:
             self.client = cluster
         info = self.client.scheduler_info()
+        if not info.get("workers"):  # e.g. an adaptive cluster still starting its workers
+            print(f"  waiting up to {WORKERS_TIMEOUT_S} s for a Dask worker", flush=True)
+            try:
+                self.client.wait_for_workers(1, timeout=WORKERS_TIMEOUT_S)
+            except TimeoutError:
+                self.close(abort=False)
+                raise ExecutionError(f"no Dask worker joined {cluster}") from None
+            info = self.client.scheduler_info()
         self.workers = sum(w.get("nthreads", 1) for w in info.get("workers", {}).values())
         address = info.get("address", cluster if self._own else "?")
         self.where = f"Dask cluster {address} ({self.workers} worker threads)"
@@ -235,8 +244,10 @@ class _DaskCluster:
             c = futures[future]
             if future.status == "finished":
                 results = future.result()
-            else:
-                results = [_chunk_error(future.exception())] * len(chunks[c])
+            else:  # raised RETRIES + 1 times, or cancelled / lost with the scheduler
+                error = future.exception() if future.status == "error" else None
+                error = error or RuntimeError(f"its task was {future.status}")
+                results = [_chunk_error(error)] * len(chunks[c])
             deliver(chunks[c], results)
         self._futures = []
 

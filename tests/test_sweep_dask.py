@@ -177,3 +177,15 @@ def test_evaluate_on_a_client_the_caller_keeps_open(cluster):
         for _ in range(2):  # one connection for many calls (as a tuner would)
             assert repr(evaluate(params, cluster=client, chunk=2)) == repr(local)
         assert client.status == "running"
+
+
+def test_a_scheduler_without_workers_is_a_clear_error(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(sweep, "WORKERS_TIMEOUT_S", 1)
+    empty = LoopbackCluster(tmp_path)
+    try:
+        empty.start_scheduler()
+        argv = ["sweep", "--scenario", "paper", "--runs", "1", "--duration", "1", "--cluster"]
+        assert main([*argv, empty.address, "--out", str(tmp_path / "out")]) == 2
+    finally:
+        empty.stop()
+    assert f"no Dask worker joined {empty.address}" in capsys.readouterr().err
