@@ -59,8 +59,16 @@ UNITS: tuple[str, ...] = tuple(unit for names, unit, _ in SIGNALS for _ in names
 INDEX: dict[str, int] = {name: i for i, name in enumerate(COLUMNS)}
 
 
-def row_of(o: Outputs) -> np.ndarray:
-    return np.hstack([get(o) for _, _, get in SIGNALS])
+_SLOTS: tuple[tuple[slice | int, object], ...] = tuple(
+    (INDEX[names[0]] if len(names) == 1 else slice(INDEX[names[0]], INDEX[names[-1]] + 1), get)
+    for names, _, get in SIGNALS
+)
+
+
+def fill_row(o: Outputs, row: np.ndarray) -> None:
+    """Write the signals of `o` into `row` (len(COLUMNS),) in place."""
+    for where, get in _SLOTS:
+        row[where] = get(o)
 
 
 @dataclass
@@ -82,7 +90,7 @@ class Log:
     def record(self, o: Outputs) -> None:
         if self.n == len(self.data):
             self._make_room()
-        self.data[self.n] = row_of(o)
+        fill_row(o, self.data[self.n])
         self.n += 1
 
     def _make_room(self) -> None:

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -125,11 +124,11 @@ class Control(NamedTuple):
     saturation: float  # allocation ratio; above 1 the command was cut
 
 
-@dataclass(frozen=True)
-class Outputs:
+class Outputs(NamedTuple):
     """Signals at time t, all in {N} unless the name says body. The fields are what the step
     computed anyway; the properties derive the rest only when read (a logger or a display
-    reads a fraction of the steps)."""
+    reads a fraction of the steps). A NamedTuple: built every step, it costs a quarter of
+    a frozen dataclass."""
 
     t: float
     x: np.ndarray  # (13,) plant state, see sim.vehicle
@@ -153,7 +152,7 @@ class Outputs:
     new_fix: np.ndarray | None  # a USBL fix delivered in this step, if any
     saturated_steps: int  # steps before t whose thrust command was cut
 
-    @cached_property
+    @property
     def v_ground_b(self) -> np.ndarray:
         """Body velocity over ground, v_r + R^T V_c."""
         return self.x[7:10] + self.R_nb.T @ self.current
@@ -174,17 +173,17 @@ class Outputs:
     def psi_ref(self) -> float:
         return self.guidance.psi_ref
 
-    @cached_property
+    @property
     def p_d_site(self) -> np.ndarray:
         """p_d(gamma_d), the path point closest to the site (or the R2 goal)."""
         return site_point(self.params.guidance, self.guidance, self.gamma_d, self.diver_p_hat)
 
-    @cached_property
+    @property
     def eta(self) -> np.ndarray:
         """(6,) x, y, z, phi, theta, psi."""
         return np.concatenate((self.x[:3], euler_zyx(self.R_nb)))
 
-    @cached_property
+    @property
     def nu(self) -> np.ndarray:
         """(6,) u, v, w over ground, p, q, r."""
         return np.concatenate((self.v_ground_b, self.x[10:13]))
@@ -201,7 +200,7 @@ class Outputs:
     def diver_v(self) -> np.ndarray:
         return self.diver.v_n
 
-    @cached_property
+    @property
     def diver_var(self) -> np.ndarray:
         """(6,) diagonal of the estimate covariance at t."""
         return covariance_diag_at(self.params.filter, self.tracker, self.t)
@@ -218,17 +217,17 @@ class Outputs:
     def gamma_d(self) -> float:
         return self.gamma - self.ref.gamma_tilde
 
-    @cached_property
+    @property
     def v_p(self) -> float:
         """V_p, eq. (18)."""
         return path_lyapunov(self.params.gains, self.e_p, self.ref.gamma_tilde)
 
-    @cached_property
+    @property
     def attitude_error(self) -> float:
         """Angle of R_e, rad."""
         return math.acos(min(1.0, max(-1.0, (np.trace(self.R_e) - 1.0) / 2.0)))
 
-    @cached_property
+    @property
     def range(self) -> float:
         """AUV to the true diver, m."""
         return math.dist(self.x[:3], self.diver.p_n)

@@ -130,12 +130,11 @@ def rk4_step(
     k3 = derivative(pc, [a + h * b for a, b in zip(x0, k2)], t, c)  # noqa: B905
     k4 = derivative(pc, [a + dt * b for a, b in zip(x0, k3)], t, c)  # noqa: B905
     s = dt / 6.0
-    x1 = np.array(
-        [a + s * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x0, k1, k2, k3, k4)]  # noqa: B905
-    )
-    q = x1[3:7]
-    q /= math.sqrt(q @ q)
-    return x1
+    x1 = [a + s * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x0, k1, k2, k3, k4)]  # noqa: B905
+    qw, qx, qy, qz = x1[3:7]
+    norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    x1[3:7] = qw / norm, qx / norm, qy / norm, qz / norm
+    return np.array(x1)
 
 
 def allocate(vp: VehicleParams, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:

@@ -7,7 +7,7 @@ from dataclasses import dataclass, replace
 from console.alarms import Alarm, AlarmMonitor, active_conditions
 from console.session import Session
 from console.status import render_status
-from sim.config import preset
+from sim.config import preset, with_changes
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,8 @@ def test_saturation_is_raised_only_after_a_second_over_the_limit() -> None:
 
 
 def test_the_start_up_transient_raises_no_alarm() -> None:
-    session = Session(preset("paper"))
+    paper = preset("paper")  # seed 1: its start-up demand passes the thrust limit
+    session = Session(replace(paper, params=with_changes(paper.params, {"seed": 1})))
     peak = 0.0
     for _ in range(600):  # 6 s, past the thrust peak at t = 2-3 s
         session.advance(0.01)
