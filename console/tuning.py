@@ -398,6 +398,7 @@ class EvaluationPanel:
         self.job: Job | None = None
         self.result: tuple[EvalRequest, Outcome] | None = None  # the latest finished one
         self.notice = ""  # an ignored or refused press, shown in the status line
+        self._notice_until_done = False  # the notice is about the job in flight
         self._shown: tuple = ()
         self._stale_for: list[str] | None = None  # fields changed since the result
         self._params_seen: SimParams | None = None
@@ -450,6 +451,7 @@ class EvaluationPanel:
                     f"{job.status().state.value}: this press was ignored (one at a time; "
                     "Cancel it to start another)."
                 )
+                self._notice_until_done = True
                 return
             params = self._params()
             scenario = self._scenario
@@ -465,7 +467,7 @@ class EvaluationPanel:
             if isinstance(submitted, str):
                 self.notice = f"Not started: {html.escape(submitted)}."
                 return
-            self.job, self.notice = submitted, ""
+            self.job, self.notice, self._notice_until_done = submitted, "", False
 
     def press_cancel(self) -> None:
         with self._lock:
@@ -487,6 +489,8 @@ class EvaluationPanel:
                 if changed:
                     job.cancel("the settings changed (" + ", ".join(changed[:3]) + ")")
                     status = job.status()
+            if self._notice_until_done and not (status is not None and status.in_flight):
+                self.notice, self._notice_until_done = "", False
             done = status is not None and status.state is JobState.DONE and status.outcome
             if done and (self.result is None or self.result[1] is not status.outcome):
                 self.result = (job.request, status.outcome)

@@ -177,6 +177,7 @@ def test_the_tuning_tab_evaluates_shows_and_marks_stale(view: SessionView) -> No
         assert text in table, text
     assert "data:image/png;base64," in figure
     assert "Done" in panel.status.content and not panel.progress.visible
+    assert "ignored" not in panel.status.content  # the notice went with the job
     assert panel.stale.content == ""
 
     view.panel.param_handles["gains.k_p"].value = 0.4  # the result goes stale, and stays
