@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import tomllib
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, get_args, get_type_hints
@@ -100,15 +101,20 @@ def _section_fields(loc: tuple) -> list[str]:
     return [f.name for f in dataclasses.fields(cls)]
 
 
-def _problems(error: ValidationError) -> list[str]:
+def field_problems(
+    error: ValidationError, allowed: Callable[[tuple], Iterable[str]] | None = None
+) -> list[str]:
+    """One line per bad field of a pydantic error: the field's dotted path, its value and the
+    rule; an unknown field lists the fields allowed beside it (`allowed(loc)`)."""
+    allowed = allowed or _section_fields
     lines = []
     for e in error.errors():
         where = ".".join(str(part) for part in e["loc"]) or "(top level)"
         value = e.get("input")
         shown = repr(value) if not isinstance(value, dict) else "{...}"
         message = e["msg"]
-        if e["type"] == "unexpected_keyword_argument":
-            message = "unknown field; allowed: " + ", ".join(_section_fields(e["loc"]))
+        if e["type"] in ("unexpected_keyword_argument", "extra_forbidden"):
+            message = "unknown field; allowed: " + ", ".join(allowed(e["loc"]))
         lines.append(f"{where} = {shown}: {message}")
     return lines
 
@@ -118,7 +124,7 @@ def validate(data: dict[str, Any], source: str = "") -> SimParams:
     try:
         return _ADAPTER.validate_python(data)
     except ValidationError as error:
-        raise ConfigError(source, _problems(error)) from None
+        raise ConfigError(source, field_problems(error)) from None
 
 
 def to_dict(params: SimParams) -> dict[str, Any]:
@@ -133,7 +139,7 @@ def preset(name: str) -> Scenario:
     return Scenario(name, description, validate(overrides, f"preset {name}"))
 
 
-def _read(path: Path) -> dict[str, Any]:
+def read_table(path: Path) -> dict[str, Any]:
     suffix = path.suffix.lower()
     try:
         text = path.read_text(encoding="utf-8")
@@ -170,7 +176,7 @@ def load_file(path: str | Path) -> Scenario:
                 "files end in .toml, .json, .yaml or .yml"
             ],
         )
-    data = _read(path)
+    data = read_table(path)
     base_name = data.pop("preset", "paper")
     name = str(data.pop("name", path.stem))
     description = str(data.pop("description", f"from {path.name}"))

@@ -45,7 +45,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from sim.batch import batch_metrics
-from sim.config import PRESETS, ConfigError, load, to_dict, validate
+from sim.config import PRESETS, ConfigError, field_problems, load, read_table, to_dict, validate
 from sim.log import write_atomic
 from sim.params import SimParams
 
@@ -464,17 +464,10 @@ class _SweepFile(BaseModel):
 
 
 def _schema_problems(error: ValidationError) -> list[str]:
-    lines = []
-    for e in error.errors():
-        where = ".".join(str(part) for part in e["loc"]) or "(top level)"
-        value = e.get("input")
-        shown = repr(value) if not isinstance(value, dict) else "{...}"
-        message = e["msg"]
-        if e["type"] == "extra_forbidden":
-            section = _SweepFile if len(e["loc"]) == 1 else _ReportSection
-            message = "unknown field; allowed: " + ", ".join(section.model_fields)
-        lines.append(f"{where} = {shown}: {message}")
-    return lines
+    def allowed(loc: tuple) -> Iterable[str]:
+        return (_SweepFile if len(loc) == 1 else _ReportSection).model_fields
+
+    return field_problems(error, allowed)
 
 
 @dataclass(frozen=True)
@@ -715,10 +708,8 @@ def _random_axis(path: str, spec: Any, samples: int, seed: int, index: int) -> A
 
 
 def _read_sweep_file(path: Path) -> dict[str, Any]:
-    from sim.config import _read  # the scenario files' reader: same formats, same errors
-
     try:
-        return _read(path)
+        return read_table(path)  # the scenario files' reader: same formats, same errors
     except ConfigError as error:
         raise SweepError(str(path), error.problems) from None
 

@@ -54,7 +54,16 @@ from typing import Any
 import numpy as np
 
 from sim import sweep
-from sim.config import PRESETS, ConfigError, field_range, load, to_dict, validate, with_changes
+from sim.config import (
+    PRESETS,
+    ConfigError,
+    field_range,
+    load,
+    read_table,
+    to_dict,
+    validate,
+    with_changes,
+)
 from sim.log import write_atomic
 from sim.params import Gains, SimParams
 from sim.sweep_report import summary_statistics
@@ -711,9 +720,7 @@ def scenario_toml(setup: Setup, values: dict[str, float], header: Sequence[str])
 
 
 def _file_preset(path: str) -> str:
-    from sim.config import _read  # the scenario files' reader (same formats and errors)
-
-    name = _read(Path(path)).get("preset", "paper")
+    name = read_table(Path(path)).get("preset", "paper")  # the scenario files' reader
     return str(name)
 
 
