@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_batch.py            # 200 s runs: about 2 minutes
     .venv/bin/python bench/bench_batch.py --quick    # 20 s runs, fewer of them
+    .venv/bin/python bench/bench_batch.py --cold     # numba's compile and cache load only
 
 Each measurement runs in a fresh (spawned) process, so its peak RSS (ru_maxrss) is its own;
 "idle" is such a process after the imports. B = 1, 10 and 100 are timed in CPU seconds of
@@ -9,14 +10,23 @@ that process (the machine is shared); B = 1000 is two processes of 500 side by s
 timed in wall seconds, start to the last result. Runs/s are for runs of --duration seconds
 (dt 0.01 s). The engine is the one the sweeps use: `batch_metrics` (the metrics of each run;
 `run_batch` also keeps every run's full log, 1.3 MB per 200 s run).
+
+The plant step is a numba kernel (cache=True): every timed process compiles it or loads it
+from the cache before its clock starts; --cold times that start (import, then the first step)
+in new interpreters with NUMBA_CACHE_DIR an empty temporary directory (the compile), then the
+same directory again (the cache load).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import multiprocessing
 import os
 import resource
+import subprocess
+import sys
+import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
@@ -46,17 +56,55 @@ def idle() -> float:
     return _peak_mb()
 
 
+def _compiled() -> None:
+    """The numba kernel compiled or loaded from its cache: one step of one run."""
+    from sim.batch import batch_metrics
+
+    batch_metrics(_params(1, 0, 0.01))
+
+
 def warm() -> None:
     """Import the engine and hold the worker a moment (so that a second one starts)."""
-    import sim.batch  # noqa: F401
-
+    _compiled()
     time.sleep(1.0)
+
+
+_COLD = """
+import json, time
+clock = lambda: (time.process_time(), time.perf_counter())
+marks = [clock()]
+import numba
+marks.append(clock())
+import sim.batch
+marks.append(clock())
+import bench_batch
+bench_batch._compiled()
+marks.append(clock())
+bench_batch._compiled()
+marks.append(clock())
+print(json.dumps([[b[i] - a[i] for i in (0, 1)] for a, b in zip(marks, marks[1:])]))
+"""
+
+
+def cold_start() -> None:
+    """Import and first step in new interpreters: an empty numba cache, then that cache."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        here = os.path.dirname(os.path.abspath(__file__))
+        for label in ("empty cache (compile)", "cache load (same dir)"):
+            out = subprocess.run([sys.executable, "-c", _COLD], env=env, cwd=here, check=True,
+                                 capture_output=True, text=True).stdout  # fmt: skip
+            (numba_s, _), (batch_s, _), (first_s, first_w), (again_s, _) = json.loads(out)
+            print(f"{label}: import numba {numba_s:.2f} s, sim.batch {batch_s:.2f} s, first"
+                  f" step {first_s:.2f} s ({first_w:.2f} s wall; a second one {again_s:.3f} s)"
+                  "  (CPU)")  # fmt: skip
 
 
 def batch_job(n: int, first_seed: int, duration: float) -> tuple[float, float, float, int]:
     """(CPU s, wall s, peak RSS MB, faulted runs) of batch_metrics over n runs."""
     from sim.batch import batch_metrics
 
+    _compiled()
     params = _params(n, first_seed, duration)
     cpu, wall = time.process_time(), time.perf_counter()
     figures = batch_metrics(params)
@@ -79,6 +127,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="20 s runs, B up to 1000 still")
     parser.add_argument("--duration", type=float, help="s per run (default 200, quick 20)")
+    parser.add_argument("--cold", action="store_true", help="only the cold start (numba)")
     args = parser.parse_args()
     duration = args.duration or (20.0 if args.quick else 200.0)
     spawn = multiprocessing.get_context("spawn")
@@ -89,6 +138,9 @@ def main() -> None:
 
     print(f"paper scenario, {duration:g} s runs at dt = 0.01 s ({round(duration / 0.01)} steps)")
     print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    cold_start()
+    if args.cold:
+        return
     print(f"idle worker (imports only): peak RSS {fresh(idle):.0f} MB")
     n_scalar = 1 if args.quick else 2
     cpu, peak = fresh(scalar_job, n_scalar, duration)
