@@ -7,7 +7,9 @@ gain. Any field of SimParams may differ between runs (gains, vehicle, sensors, f
 motion, current, dt, duration, log_every, modes); there is no scalar fallback: the
 categorical choices (position and heading mode, diver motion, USBL model, varying current,
 DVL noise, acceleration feed-forward) are masks, and each variant is computed only when a
-run in the batch uses it.
+run in the batch uses it. The plant's RK4 step, the bulk of the work, is a numba kernel (a
+loop over the runs with the scalar `rk4_step`'s float operations in its order; compiled
+once and cached, see bench/bench_batch.py --cold); the rest is numpy.
 
 Equivalence with the scalar loop: each stage is written element-wise in the scalar code's
 order of operations (the first step's signals agree to the last bit); the matrix products
@@ -19,7 +21,7 @@ source, index) as the scalar loop reads them, a block (streams.BLOCK draws) at a
 run; sources a run does not use are never drawn.
 
 Runs advance in lock step k = 0, 1, ..., each with its own dt (t = k dt). A run leaves the
-batch when it reaches its n_steps or faults (sim.loop's _fault, the runner's error text);
+batch when it reaches its n_steps or faults (sim.loop.fault_of, the runner's error text);
 the arrays are then compacted to the runs still going, so a short run costs nothing after
 it ends and a faulted run poisons no other.
 """
@@ -36,10 +38,10 @@ import numpy as np
 from sim import streams
 from sim.guidance import TRANSITION_SPEED
 from sim.log import COLUMNS, HEADING_MODES, POSITION_MODES, Log
-from sim.loop import _MAX_SPEED, _fault, init_state
+from sim.loop import MAX_SPEED, fault_of, init_state
 from sim.metrics import metrics
 from sim.params import DiverMotion, PositionMode, SimParams, UsblModel
-from sim.sensors import _LOSS_A, _LOSS_B, _LOSS_C, _LOSS_D
+from sim.sensors import LOSS_A, LOSS_B, LOSS_C, LOSS_D
 from sim.streams import Source
 
 _BLOCK = streams.BLOCK
@@ -550,7 +552,7 @@ def _realistic_ping(c, runs, t, x, R, diver_p, d):
     with np.errstate(divide="ignore", invalid="ignore"):
         elevation = np.where(r > 1e-9, np.arcsin(d_b[2] / r), 0.0)
     blind = -elevation > c.blind_el[runs]
-    loss = _LOSS_A * np.exp(_LOSS_B * r) + _LOSS_C * np.exp(_LOSS_D * r)
+    loss = LOSS_A * np.exp(LOSS_B * r) + LOSS_C * np.exp(LOSS_D * r)
     p_loss = 1.0 - (1.0 - np.minimum(np.maximum(loss, 0.0), 0.999)) * c.keep[runs]
     lost = (r > c.max_range[runs]) | blind | (lost_draw < p_loss)
     sigma_angle = c.sigma_angle[runs] * (1.0 + c.inflation[runs] * np.cos(elevation) ** 2)
@@ -875,12 +877,12 @@ def _step_current(c: _Consts, s: _State, k: int) -> None:
 
 
 def _faulty(x: np.ndarray) -> np.ndarray | None:
-    """(B,) True where sim.loop._fault finds a fault in x (13, B) (not finite, or too fast);
+    """(B,) True where sim.loop.fault_of finds a fault in x (13, B) (not finite, or too fast);
     None when no run has one (the common case, two reductions)."""
     speeds = np.abs(x[7:13])
-    if speeds.max() <= _MAX_SPEED and math.isfinite(x[:7].sum()):
+    if speeds.max() <= MAX_SPEED and math.isfinite(x[:7].sum()):
         return None
-    return ~(speeds.max(axis=0) <= _MAX_SPEED) | ~np.isfinite(x[:7]).all(axis=0)
+    return ~(speeds.max(axis=0) <= MAX_SPEED) | ~np.isfinite(x[:7]).all(axis=0)
 
 
 def _step(c: _Consts, s: _State, k: int, log: bool) -> tuple[np.ndarray, dict | None]:
@@ -1075,7 +1077,7 @@ def _advance(c: _Consts, s: _State, k: int, store: _Store, results: list):
     done = np.flatnonzero(bad | ended)
     for j in done:
         if bad[j]:  # the runner raises after logging the step, with the state before it
-            text = f"t = {float(k * c.dt[j]):.2f} s: {_fault(x_next[:, j])}"
+            text = f"t = {float(k * c.dt[j]):.2f} s: {fault_of(x_next[:, j])}"
             results[c.run[j]] = BatchRun(None, text, *(int(a[j]) for a in counts))
         else:
             n_rows = -(-int(c.n_steps[j]) // int(c.log_every[j]))

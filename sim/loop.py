@@ -58,7 +58,7 @@ from sim.vehicle import allocate, rk4_step
 
 _ZERO6 = np.zeros(6)
 _ZERO6.setflags(write=False)
-_MAX_SPEED = 20.0  # m/s or rad/s: beyond this the integration has blown up
+MAX_SPEED = 20.0  # m/s or rad/s: beyond this the integration has blown up
 _EPS_T = 1e-9  # s, tolerance of time comparisons on the k dt grid
 
 
@@ -309,7 +309,7 @@ def step(
     ctrl = control(state, params, sensed, est, guided)
     outputs = _outputs(state, params, sensed, est, guided, ctrl)
     next_state = integrate(state, params, sensed, est, guided, ctrl)
-    fault = _fault(next_state.x)
+    fault = fault_of(next_state.x)
     if fault is not None:
         return replace(state, fault=fault, frozen_outputs=outputs), outputs
     return next_state, outputs
@@ -478,10 +478,10 @@ def _filtered_rate(params: SimParams, s: SimState, nu_d: np.ndarray) -> np.ndarr
     return s.nu_d_dot + (params.dt / params.gains.accel_filter_s) * (raw - s.nu_d_dot)
 
 
-def _fault(x: np.ndarray) -> str | None:
+def fault_of(x: np.ndarray) -> str | None:
     values = x.tolist()
     if not math.isfinite(sum(values)):
         return "numerical fault: the vehicle state is not finite"
-    if max(map(abs, values[7:13])) > _MAX_SPEED:
-        return f"numerical fault: vehicle speed above {_MAX_SPEED:g} (integration unstable)"
+    if max(map(abs, values[7:13])) > MAX_SPEED:
+        return f"numerical fault: vehicle speed above {MAX_SPEED:g} (integration unstable)"
     return None

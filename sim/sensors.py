@@ -19,7 +19,7 @@ import numpy as np
 from sim.params import SensorParams, UsblModel
 
 # Fix-loss probability p(r) = a e^{b r} + c e^{d r} (RWTH usbl_simulator, EvoLogics figures).
-_LOSS_A, _LOSS_B, _LOSS_C, _LOSS_D = -6.0704, 2.1246e-3, 5.9875, 2.2538e-3
+LOSS_A, LOSS_B, LOSS_C, LOSS_D = -6.0704, 2.1246e-3, 5.9875, 2.2538e-3
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,7 +32,7 @@ class UsblEvent:
 
 
 def range_loss_probability(r: float) -> float:
-    return min(max(_LOSS_A * math.exp(_LOSS_B * r) + _LOSS_C * math.exp(_LOSS_D * r), 0.0), 0.999)
+    return min(max(LOSS_A * math.exp(LOSS_B * r) + LOSS_C * math.exp(LOSS_D * r), 0.0), 0.999)
 
 
 def ping(

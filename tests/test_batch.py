@@ -127,7 +127,7 @@ def test_mixed_batch_equals_each_run_alone():
 
 
 def faulting(p):
-    """A run that trips sim.loop._fault: the observer gain makes its Euler step unstable."""
+    """A run that trips sim.loop.fault_of: the observer gain makes its Euler step unstable."""
     return replace(p, gains=replace(p.gains, observer_l1=300.0))
 
 
