@@ -980,7 +980,11 @@ def finished_runs(path: Path, sweep: Sweep) -> dict[int, tuple[RunSpec, Result]]
     run again; a run that faulted is kept (it would fault again). Raises SweepError if the
     file is another sweep's."""
     specs = {spec.run: spec for spec in sweep.runs()}
-    text = path.read_text(encoding="utf-8")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        problem = f"{path} is not a runs.csv (not UTF-8 text: {error}); move it away"
+        raise SweepError(str(path), [problem]) from None
     if not text.endswith("\n"):
         text = text[: text.rfind("\n") + 1]  # the last line was being written
     reader = csv.reader(io.StringIO(text))
@@ -991,7 +995,8 @@ def finished_runs(path: Path, sweep: Sweep) -> dict[int, tuple[RunSpec, Result]]
     n_key = 3 + len(sweep.columns)
     names = metric_names()
     kept: dict[int, tuple[RunSpec, Result]] = {}
-    for number, cells in enumerate(reader, start=2):
+    rows = _csv_rows(reader, path)
+    for number, cells in enumerate(rows, start=2):
         if len(cells) != len(header):
             continue
         spec = specs.get(int(cells[0])) if cells[0].isdigit() else None
@@ -1001,9 +1006,23 @@ def finished_runs(path: Path, sweep: Sweep) -> dict[int, tuple[RunSpec, Result]]
         error = cells[-1]
         if error.startswith("chunk failed:"):
             continue
-        figures = {m: float(c) for m, c in zip(names, cells[n_key:-1], strict=True)}
-        kept[spec.run] = (spec, error or figures)
+        if error:  # a run that faulted: its metric cells are empty
+            kept[spec.run] = (spec, error)
+            continue
+        try:
+            figures = {m: float(c) for m, c in zip(names, cells[n_key:-1], strict=True)}
+        except ValueError:
+            raise SweepError(str(path), [f"{path} line {number}: a metric cell is not a number "
+                                         "and the row has no error text"]) from None  # fmt: skip
+        kept[spec.run] = (spec, figures)
     return kept
+
+
+def _csv_rows(reader, path: Path) -> list[list[str]]:
+    try:
+        return list(reader)
+    except csv.Error as error:
+        raise SweepError(str(path), [f"{path} is not a runs.csv ({error})"]) from None
 
 
 # ---------------------------------------------------------------------------------------

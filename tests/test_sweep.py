@@ -332,6 +332,23 @@ def test_resume_runs_only_what_is_missing_and_refuses_another_sweep(tmp_path, ca
     assert "is not from this sweep: line 8 (6, 3, 7, 0.3, 0.0) is not a run of it" in err
 
 
+def test_resume_keeps_faulted_runs_and_an_unreadable_runs_csv_is_a_clear_error(tmp_path, capsys):
+    text = "seeds = 2\n[overrides]\ndt = 0.05\nduration = 3\n[grid]\nvehicle.d_lin = "
+    text += "[[13.7, 0.0, 33.0, 0.0, 0.8, 0.0], [1e4, 1e4, 1e4, 1e4, 1e4, 1e4]]\n"
+    path, out = _write(tmp_path, text), tmp_path / "out"
+    argv = ["sweep", str(path), "--workers", "1", "--out", str(out)]
+    assert main(argv) == 0
+    complete = (out / "runs.csv").read_text()
+    assert main([*argv, "--resume"]) == 0
+    assert "resuming: 4 run(s) already in" in capsys.readouterr().out
+    assert (out / "runs.csv").read_text() == complete
+    assert "numerical fault" in _rows(out / "runs.csv")[2]["error"]
+    (out / "runs.csv").write_bytes(b"\x89PNG\r\n\x1a\n\x00\xff\xfe binary\n")
+    assert main([*argv, "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "is not a runs.csv" in err and "Traceback" not in err
+
+
 def test_a_batch_that_raises_is_split_down_to_the_run_that_raises(monkeypatch):
     import sim.sweep
 
