@@ -24,6 +24,7 @@ from __future__ import annotations
 import copy
 import csv
 import dataclasses
+import hashlib
 import io
 import itertools
 import json
@@ -973,6 +974,78 @@ def runs_header(sweep: Sweep) -> list[str]:
     return ["run", "config", "seed", *sweep.columns, *metric_names(), "error"]
 
 
+def _flat(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def sweep_identity(sweep: Sweep) -> dict[str, Any]:
+    """What makes a sweep's runs the same runs (sweep.json's "identity", checked by --resume):
+    the base scenario, the axes and their values, the seeds, the first configuration's params
+    (duration and overrides included; its seed is each run's) and a hash of every expanded
+    configuration's params."""
+    configs = []
+    for config in sweep.configs:
+        data = to_dict(config.params)
+        data.pop("seed", None)
+        configs.append(data)
+    digest = hashlib.sha256(json.dumps(configs, sort_keys=True, default=str).encode()).hexdigest()
+    return json.loads(
+        json.dumps(
+            {
+                "scenario": sweep.scenario,
+                "axes": {a.path: list(a.values) for a in sweep.axes},
+                "seeds": {"first": sweep.seeds[0], "count": len(sweep.seeds)},
+                "config0": _flat(configs[0]),
+                "params_sha256": digest,
+            },
+            default=str,
+        )
+    )
+
+
+def check_identity(path: Path, sweep: Sweep, now: dict[str, Any] | None = None) -> None:
+    """--resume: refuse (SweepError, saying what differs) unless sweep.json at `path` is of a
+    sweep with this one's identity."""
+    refuse = f"cannot resume from {path.parent}: "
+    try:
+        identity = json.loads(path.read_text(encoding="utf-8")).get("identity")
+    except FileNotFoundError:
+        problem = f"{path} is missing: runs.csv cannot be checked; run without --resume"
+        raise SweepError(str(path), [refuse + problem]) from None
+    except (ValueError, AttributeError) as error:
+        raise SweepError(str(path), [refuse + f"{path} is not readable ({error})"]) from None
+    if not isinstance(identity, dict):
+        raise SweepError(str(path), [refuse + f"{path} does not say which sweep it is"])
+    now = now if now is not None else sweep_identity(sweep)
+    if identity == now:
+        return
+    problems = []
+
+    def shown(v: Any) -> str:
+        text = json.dumps(v)
+        return text if len(text) <= 60 else text[:57] + "..."
+
+    for key in ("scenario", "axes", "seeds"):
+        if identity.get(key) != now[key]:
+            problems.append(f"{key}: {shown(identity.get(key))} there, {shown(now[key])} now")
+    before, after = identity.get("config0") or {}, now["config0"]
+    swept = {path.split("[")[0] for path in now["axes"]}
+    for field in sorted(set(before) | set(after)):
+        if field not in swept and before.get(field) != after.get(field):
+            problems.append(f"{field}: {shown(before.get(field))} there, "
+                            f"{shown(after.get(field))} now")  # fmt: skip
+    if not problems:
+        problems.append("the expanded configurations' params differ")
+    head = refuse + "its runs are of another sweep (run without --resume, or another --out):"
+    raise SweepError(str(path), [head, *("  " + p for p in problems)])
+
+
 def finished_runs(path: Path, sweep: Sweep) -> dict[int, tuple[RunSpec, Result]]:
     """The runs an earlier runs.csv of this same sweep holds (for --resume): every row whose
     run, configuration, seed and swept values are this sweep's. A row cut short by a crash
@@ -1085,7 +1158,9 @@ def command(args) -> int:
     print(f"sweep {sweep.name}: {len(sweep.configs)} configuration(s) x {len(sweep.seeds)} "
           f"seed(s) = {len(specs)} runs of {sweep.configs[0].params.duration:g} s")  # fmt: skip
     kept: dict[int, tuple[RunSpec, Result]] = {}
+    identity = sweep_identity(sweep)
     if args.resume and (out / "runs.csv").is_file():
+        check_identity(out / "sweep.json", sweep, identity)
         kept = finished_runs(out / "runs.csv", sweep)
         specs = [spec for spec in specs if spec.run not in kept]
         print(f"  resuming: {len(kept)} run(s) already in {out / 'runs.csv'}, {len(specs)} to run")
@@ -1097,6 +1172,8 @@ def command(args) -> int:
         info = execution
         out.mkdir(parents=True, exist_ok=True)
         table = RunsTable(out / "runs.csv", sweep, kept)
+        started_meta = {"name": sweep.name, "status": "running", "identity": identity}
+        write_atomic(out / "sweep.json", (json.dumps(started_meta, indent=2) + "\n").encode())
         print(f"  on {execution.where}, {execution.chunks} chunk(s) of {execution.chunk} run(s);"
               f" engine: {ENGINE}", flush=True)  # fmt: skip
 
@@ -1125,11 +1202,11 @@ def command(args) -> int:
     if table is not None:
         wall = time.perf_counter() - start
         ran = len(table.rows) - len(kept)
-        _finish(sweep, table, out, info, wall, status, args.no_plot, ran)
+        _finish(sweep, table, out, info, wall, status, args.no_plot, ran, identity)
     return status
 
 
-def _finish(sweep, table, out, info, wall, status, no_plot, ran) -> None:
+def _finish(sweep, table, out, info, wall, status, no_plot, ran, identity) -> None:
     from sim import sweep_report
 
     results = table.by_config()
@@ -1147,6 +1224,7 @@ def _finish(sweep, table, out, info, wall, status, no_plot, ran) -> None:
         "executor": dataclasses.asdict(info) if info else None,
         "wall_time_s": wall,
         "status": {0: "complete", 130: "interrupted", 143: "terminated"}.get(status, "failed"),
+        "identity": identity,
     }
     write_atomic(out / "sweep.json", (json.dumps(meta, indent=2, default=str) + "\n").encode())
     written = [out / "runs.csv", out / "summary.csv", out / "sweep.json"]

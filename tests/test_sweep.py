@@ -329,7 +329,7 @@ def test_resume_runs_only_what_is_missing_and_refuses_another_sweep(tmp_path, ca
     other = _write(tmp_path, path.read_text().replace("0.3]", "0.35]"), "other.toml")
     assert main(["sweep", str(other), "--resume", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "is not from this sweep: line 8 (6, 3, 7, 0.3, 0.0) is not a run of it" in err
+    assert "its runs are of another sweep" in err and "axes: " in err
 
 
 def test_resume_keeps_faulted_runs_and_an_unreadable_runs_csv_is_a_clear_error(tmp_path, capsys):
@@ -347,6 +347,34 @@ def test_resume_keeps_faulted_runs_and_an_unreadable_runs_csv_is_a_clear_error(t
     assert main([*argv, "--resume"]) == 2
     err = capsys.readouterr().err
     assert "is not a runs.csv" in err and "Traceback" not in err
+
+
+def test_resume_refuses_another_duration_scenario_or_overrides_saying_what_differs(
+    tmp_path, capsys
+):
+    path = _write(tmp_path, GRID.replace("seeds = 3", "seeds = 1"))
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--workers", "1", "--no-plot", "--out", str(out)]) == 0
+    complete = (out / "runs.csv").read_text()
+    capsys.readouterr()
+    cases = [
+        (path, ["--duration", "4"], "duration: 5.0 there, 4.0 now"),
+        (_write(tmp_path, path.read_text().replace('"paper"', '"strong_current"'), "b.toml"),
+         [], 'scenario: "paper" there, "strong_current" now'),
+        (_write(tmp_path, path.read_text() + "", "c.toml"), ["--runs", "2"], "seeds: "),
+        (_write(tmp_path, path.read_text().replace("duration = 5", "duration = 5\nmodel_error "
+                                                   "= 0.2"), "d.toml"),
+         [], "model_error: 0.1 there, 0.2 now"),
+    ]  # fmt: skip
+    for file, extra, says in cases:
+        argv = ["sweep", str(file), *extra, "--workers", "1", "--resume", "--out", str(out)]
+        assert main(argv) == 2, says
+        err = capsys.readouterr().err
+        assert "its runs are of another sweep" in err and says in err, err
+        assert (out / "runs.csv").read_text() == complete
+    (out / "sweep.json").unlink()
+    assert main(["sweep", str(path), "--workers", "1", "--resume", "--out", str(out)]) == 2
+    assert "sweep.json is missing" in capsys.readouterr().err
 
 
 def test_a_batch_that_raises_is_split_down_to_the_run_that_raises(monkeypatch):
