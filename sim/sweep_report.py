@@ -62,9 +62,9 @@ def summary_statistics(results: Sequence[Result], band_m: float = BAND_M) -> dic
     - for each metric `m`: `m_median`, `m_p5`, `m_p95` (linear percentiles) and `m_worst`
       (the largest value, since the metrics are errors, times and fractions; for
       range_mean_m the value farthest from r_safe), over the runs that did not fault.
-      A convergence time that never came counts as +inf (so `convergence_time_s_worst`
-      is inf if any run never converged); the other figures that are undefined for a run
-      that never converged (nan) are left out of that metric's statistics.
+      A figure that is undefined for a run (nan: a convergence that never came, and the
+      figures taken after convergence) counts as +inf, the worst: `m_worst` is inf if any
+      run never converged, `m_p95` if more than 5 % did, `m_median` if more than half did.
       A statistic with no run to take it from is nan.
     """
     good = [r for r in results if not isinstance(r, str)]
@@ -84,9 +84,7 @@ def summary_statistics(results: Sequence[Result], band_m: float = BAND_M) -> dic
     names = list(good[0]) if good else []
     for name in names:
         pairs = [(r.get(name, math.nan), r.get("r_safe_m", math.nan)) for r in good]
-        if name == "convergence_time_s":
-            pairs = [(math.inf if math.isnan(v) else v, rs) for v, rs in pairs]
-        pairs = [(v, rs) for v, rs in pairs if not math.isnan(v)]
+        pairs = [(math.inf if math.isnan(v) else v, rs) for v, rs in pairs]  # never converged
         values = sorted(v for v, _ in pairs)
         if not values:
             out.update({f"{name}_{s}": math.nan for s in STATISTICS})
@@ -129,24 +127,33 @@ def metric_value(stats: dict[str, float], metric: str) -> float:
     return stats.get(metric, stats.get(f"{metric}_median", math.nan))
 
 
+def rank_key(stats: dict[str, float], metric: str) -> tuple:
+    """The order of "best" configurations: by a fraction metric as is (it already counts a
+    run that faulted or never converged as a failure); by another metric, the configurations
+    whose runs all converged first (then by converged_fraction, highest first), and within
+    each, by the metric's median (a run that never converged counts as +inf in it)."""
+    v = metric_value(stats, metric)
+    if _higher_is_better(metric):
+        return (math.isnan(v), -v)
+    converged = stats.get("converged_fraction", math.nan)
+    converged = -1.0 if math.isnan(converged) else converged
+    return (math.isnan(v), -converged, v)
+
+
 def print_table(sweep: Sweep, results: dict[int, list[Result]], limit: int = 20) -> None:
-    """The configurations on stdout, best first by the sweep's metric (all if few)."""
+    """The configurations on stdout, best first (`rank_key`) when there are more than
+    `limit`, else all in their order."""
     metric = sweep.metric
     rows = []
     for config in sweep.configs:
         stats = summary_statistics(results.get(config.id, []))
         rows.append((config, stats))
-    higher_better = _higher_is_better(metric)
     if len(rows) > limit:
-
-        def key(row):
-            v = metric_value(row[1], metric)
-            return (math.isnan(v), -v if higher_better else v)
-
-        rows = sorted(rows, key=key)[:limit]
+        rows = sorted(rows, key=lambda row: rank_key(row[1], metric))[:limit]
         print(f"\n  the {limit} best of {len(sweep.configs)} configurations by {metric}:")
     shown = metric if metric.endswith("_fraction") else f"{metric} median/p95/worst"
-    print(f"\n  {'config':>6s} {'runs':>5s} {'errors':>6s} {'within 0.5 m':>12s}  {shown}")
+    print(f"\n  {'config':>6s} {'runs':>5s} {'errors':>6s} {'converged':>9s} "
+          f"{'within 0.5 m':>12s}  {shown}")  # fmt: skip
     for config, stats in rows:
         if metric.endswith("_fraction") and metric in stats:
             figures = f"{stats[metric]:.3f}"
@@ -156,6 +163,7 @@ def print_table(sweep: Sweep, results: dict[int, list[Result]], limit: int = 20)
             )
         print(
             f"  {config.id:6d} {stats['runs']:5.0f} {stats['errors']:6.0f} "
+            f"{stats['converged_fraction']:9.3f} "
             f"{stats['within_0.5m_fraction']:12.3f}  {figures}   {config.label}"
         )
 
@@ -201,18 +209,34 @@ def write_figure(path: Path, sweep: Sweep, results: dict[int, list[Result]]) -> 
     write_atomic(path, buffer.getvalue())
 
 
+def _edge_marks(ax, xs: Sequence[float], counts: Sequence[int]) -> None:
+    """Runs that cannot be drawn (faulted, never converged): a red 'x' at the top edge of
+    the panel above each x, with their count."""
+    from matplotlib.transforms import blended_transform_factory
+
+    edge = blended_transform_factory(ax.transData, ax.transAxes)
+    marked = [(x, k) for x, k in zip(xs, counts, strict=True) if k]
+    for x, k in marked:
+        ax.text(x, 0.985, f"×{k}", transform=edge, ha="center", va="top", color="tab:red",
+                fontsize=7, clip_on=False)  # fmt: skip
+    if marked:
+        ax.plot([], [], "x", color="tab:red", label="×n: runs faulted or never converged")
+
+
 def _box(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
     configs = sweep.configs[:40]
     data = [_range_errors(results.get(c.id, [])) for c in configs]
+    missing = [int(np.sum(~np.isfinite(d))) for d in data]
     data = [d[np.isfinite(d)] for d in data]
     ax.boxplot([d if d.size else [np.nan] for d in data], whis=(5, 95), showfliers=True)
+    _edge_marks(ax, range(1, len(configs) + 1), missing)
     ax.set_xticks(range(1, len(configs) + 1), [str(c.id) for c in configs],
                   rotation=90 if len(configs) > 15 else 0)  # fmt: skip
     ax.axhline(BAND_M, color="g", ls="--", lw=1, label="0.5 m")
     ax.set_xlabel("configuration" + (" (first 40)" if len(sweep.configs) > 40 else ""))
     ax.set_ylabel("m")
-    ax.set_title("Range max |error| after convergence (whiskers p5-p95)")
-    ax.legend(loc="upper right")
+    ax.set_title("Range max |error| after convergence (whiskers p5-p95 of the drawn runs)")
+    ax.legend(loc="upper left", fontsize=7)
 
 
 def _within(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
@@ -267,10 +291,10 @@ def _cdf(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
         ax.legend(fontsize=7, loc="lower right")
 
 
-def matplotlib_cmap():
+def matplotlib_cmap(name: str = "viridis"):
     import matplotlib
 
-    return matplotlib.colormaps["viridis"]
+    return matplotlib.colormaps[name].copy()
 
 
 def _scalar_grid_axes(sweep: Sweep):
@@ -306,9 +330,12 @@ def _heatmap(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
         stats = summary_statistics(results.get(config.id, []))
         i, j = ys.index(config.values[ax_y.path]), xs.index(config.values[ax_x.path])
         grid[i, j] = metric_value(stats, sweep.metric)
-    cmap = "viridis" if _higher_is_better(sweep.metric) else "viridis_r"  # yellow is good
-    image = ax.imshow(grid, origin="lower", aspect="auto", cmap=cmap)
-    ax.figure.colorbar(image, ax=ax)
+    cmap = matplotlib_cmap("viridis" if _higher_is_better(sweep.metric) else "viridis_r")
+    cmap.set_bad("lightgrey")  # yellow is good; grey: inf (never converged) or no run
+    image = ax.imshow(np.where(np.isfinite(grid), grid, np.nan), origin="lower",
+                      aspect="auto", cmap=cmap)  # fmt: skip
+    what = sweep.metric if sweep.metric.endswith("_fraction") else f"{sweep.metric}, median"
+    ax.figure.colorbar(image, ax=ax, label=what)
     ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
     ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
     ax.set_xlabel(ax_x.path)
@@ -318,7 +345,9 @@ def _heatmap(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
             light = image.cmap(image.norm(v))[:3]
             color = "k" if sum(light) > 1.5 else "w"
             ax.text(j, i, f"{v:.3g}", ha="center", va="center", color=color, fontsize=9)
-    what = sweep.metric if sweep.metric.endswith("_fraction") else f"{sweep.metric}, median"
+        elif math.isinf(v):
+            ax.text(j, i, "inf\n(unconverged)", ha="center", va="center", color="tab:red",
+                    fontsize=8)  # fmt: skip
     ax.set_title(f"{what} over the seeds")
 
 
@@ -331,26 +360,52 @@ def _scan(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
         mid.append(metric_value(stats, sweep.metric))
         lo.append(stats.get(f"{sweep.metric}_p5", math.nan))
         hi.append(stats.get(f"{sweep.metric}_p95", math.nan))
-    ax.plot(x, mid, "o-", label="median" if not sweep.metric.endswith("_fraction") else None)
+
+    def drawn(values: list[float]) -> list[float]:
+        return [v if math.isfinite(v) else math.nan for v in values]
+
+    ax.plot(x, drawn(mid), "o-",
+            label="median" if not sweep.metric.endswith("_fraction") else None)  # fmt: skip
     if not all(math.isnan(v) for v in lo):
-        ax.fill_between(x, lo, hi, alpha=0.2, label="p5 - p95")
-        ax.legend()
+        ax.fill_between(x, drawn(lo), drawn(hi), alpha=0.2, label="p5 - p95")
+    if not sweep.metric.endswith("_fraction"):
+        counts = [
+            sum(isinstance(r, str) or not math.isfinite(r.get(sweep.metric, math.nan))
+                for r in results.get(c.id, []))
+            for c in sweep.configs
+        ]  # fmt: skip
+        _edge_marks(ax, x, counts)
+    else:
+        ax.set_ylim(0, 1.02)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="best")
     ax.set_xlabel(axis.path)
-    ax.set_title(f"{sweep.metric} over the seeds")
+    ax.set_ylabel(sweep.metric)
+    ax.set_title(f"{sweep.metric} over the seeds (inf: not drawn)")
 
 
 def _scatter_panel(axis, index):
     def panel(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
         metric = sweep.metric if not sweep.metric.endswith("_fraction") else RANGE_ERROR
-        xs, ys = [], []
+        from matplotlib.transforms import blended_transform_factory
+
+        xs, ys, lost = [], [], []
         for config in sweep.configs:
             value = config.values[axis.path]
             x = value[index] if index is not None else value
             for r in results.get(config.id, []):
-                if not isinstance(r, str):
+                y = math.nan if isinstance(r, str) else r.get(metric, math.nan)
+                if math.isfinite(y):
                     xs.append(x)
-                    ys.append(r.get(metric, math.nan))
+                    ys.append(y)
+                else:
+                    lost.append(x)
         ax.plot(xs, ys, ".", alpha=0.6)
+        if lost:  # faulted or never converged: an 'x' at the top edge
+            edge = blended_transform_factory(ax.transData, ax.transAxes)
+            ax.plot(lost, [0.98] * len(lost), "x", color="tab:red", transform=edge,
+                    clip_on=False, label=f"faulted or never converged ({len(lost)})")  # fmt: skip
+            ax.legend(fontsize=7, loc="upper left")
         if metric == RANGE_ERROR:
             ax.axhline(BAND_M, color="g", ls="--", lw=1)
         name = axis.path if index is None else f"{axis.path}[{index}]"

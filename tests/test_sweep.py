@@ -224,14 +224,58 @@ def test_summary_statistics_percentiles_worst_and_the_fraction_within_half_a_met
     assert stats["runs"] == 12 and stats["errors"] == 1
     assert stats["within_0.5m_fraction"] == pytest.approx(5 / 12)
     assert stats["converged_fraction"] == pytest.approx(10 / 12)
-    assert stats["range_max_abs_error_m_median"] == pytest.approx(0.55)
-    assert stats["range_max_abs_error_m_p5"] == pytest.approx(0.145)
-    assert stats["range_max_abs_error_m_p95"] == pytest.approx(0.955)
-    assert stats["range_max_abs_error_m_worst"] == pytest.approx(1.0)
-    assert stats["convergence_time_s_worst"] == math.inf  # one run never converged
+    # the run that never converged counts as +inf (the worst); the faulted one is left out
+    assert stats["range_max_abs_error_m_median"] == pytest.approx(0.6)
+    assert stats["range_max_abs_error_m_p5"] == pytest.approx(0.15)
+    assert stats["range_max_abs_error_m_p95"] == math.inf  # 1 of 11 (> 5 %) never converged
+    assert stats["range_max_abs_error_m_worst"] == math.inf
+    assert stats["convergence_time_s_worst"] == math.inf
     assert stats["convergence_time_s_median"] == 10.0
-    assert stats["range_mean_m_worst"] == pytest.approx(4.1)
+    assert stats["range_mean_m_worst"] == math.inf
+    converged = summary_statistics(results[:10])
+    assert converged["range_max_abs_error_m_p95"] == pytest.approx(0.955)
+    assert converged["range_mean_m_worst"] == pytest.approx(4.1)
     assert math.isnan(summary_statistics([])["within_0.5m_fraction"])
+
+
+def _run(error: float, converged: float = 10.0) -> dict[str, float]:
+    return {"r_safe_m": 4.0, "convergence_time_s": converged, "range_max_abs_error_m": error,
+            "range_mean_m": 4.0 + error}  # fmt: skip
+
+
+def test_configurations_that_do_not_converge_rank_below_and_are_marked_in_the_figure(
+    tmp_path, capsys
+):
+    from sim import sweep_report
+
+    sweep = load_sweep(_write(tmp_path, GRID.replace('"current.v_n[1]" = {linspace = '
+                                                     "[0.0, 0.2, 3]}", "")))  # fmt: skip
+    steady = [_run(0.6 + 0.01 * k) for k in range(10)]
+    lucky = [_run(0.1)] * 8 + [_run(math.nan, math.nan)] * 2  # 2 of 10 never converged
+    results = {0: lucky, 1: steady}
+    assert sweep_report.summary_statistics(lucky)["range_max_abs_error_m_p95"] == math.inf
+    sweep_report.print_table(sweep, results, limit=1)
+    table = capsys.readouterr().out
+    assert "the 1 best of 2 configurations" in table
+    assert table.strip().splitlines()[-1].split()[0] == "1"  # the one that always converged
+    sweep_report.write_summary(tmp_path / "summary.csv", sweep, results)
+    row = _rows(tmp_path / "summary.csv")[0]
+    assert row["range_max_abs_error_m_p95"] == "inf" and row["converged_fraction"] == "0.8"
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3)
+    sweep_report._box(axes[0], sweep, results)
+    sweep_report._scan(axes[1], sweep, results)
+    sweep_report._scatter_panel(sweep.axes[0], None)(axes[2], sweep, results)
+    assert [t.get_text() for t in axes[0].texts] == ["×2"]
+    assert [t.get_text() for t in axes[1].texts] == ["×2"]
+    assert "faulted or never converged (2)" in axes[2].get_legend_handles_labels()[1]
+    plt.close(fig)
+    sweep_report.write_figure(tmp_path / "sweep.png", sweep, results)
+    assert (tmp_path / "sweep.png").stat().st_size > 10_000
 
 
 def test_chunks_are_large_batches_split_evenly_over_the_workers():
