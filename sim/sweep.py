@@ -30,6 +30,7 @@ import itertools
 import json
 import math
 import os
+import re
 import signal
 import sys
 import time
@@ -204,9 +205,11 @@ class _DaskCluster:
 
         self._own = isinstance(cluster, str)
         if self._own:
+            if problem := address_problem(cluster):
+                raise ExecutionError(problem)
             try:
                 self.client = Client(cluster, timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False)
-            except (OSError, TimeoutError) as error:
+            except (OSError, TimeoutError, ValueError) as error:
                 raise ExecutionError(
                     f"cannot reach the Dask scheduler at {cluster}: {error}"
                 ) from None
@@ -257,6 +260,28 @@ class _DaskCluster:
             self.client.cancel(self._futures)
         if self._own:
             self.client.close()
+
+
+_HOST = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])?)$")
+
+
+def address_problem(address: str) -> str | None:
+    """Why `address` is not a Dask scheduler address (tcp://HOST:PORT, tls://HOST:PORT or
+    HOST:PORT), or None: checked before any connection is tried."""
+    form = "expected tcp://HOST:PORT, tls://HOST:PORT or HOST:PORT, e.g. tcp://10.0.0.5:8786"
+    scheme, sep, rest = address.partition("://")
+    if not sep:
+        scheme, rest = "tcp", address
+    if scheme not in ("tcp", "tls"):
+        return f"--cluster {address}: the scheme {scheme}:// is not supported ({form})"
+    host, colon, port = rest.rpartition(":")
+    if not colon or not host:
+        return f"--cluster {address}: no port ({form})"
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        return f"--cluster {address}: the port {port!r} is not a number in 1..65535 ({form})"
+    if not _HOST.match(host):
+        return f"--cluster {address}: {host!r} is not a host name or address ({form})"
+    return None
 
 
 class ExecutionError(RuntimeError):
@@ -1129,6 +1154,8 @@ def _sweep_from(args) -> Sweep:
         value = getattr(args, flag)
         if value is not None and value < 1:
             raise SweepError("arguments", [f"--{flag} = {value}: must be at least 1"])
+    if args.cluster is not None and (problem := address_problem(args.cluster)):
+        raise SweepError("arguments", [problem])
     if args.file is not None:
         sweep = load_sweep(args.file, args.runs, args.seed0, args.duration)
     else:

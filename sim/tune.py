@@ -475,6 +475,8 @@ def setup_from(args) -> Setup:
         value = getattr(args, flag)
         if value is not None and not low <= value <= high:
             problems.append(f"--{flag.replace('_', '-')} = {value}: must be in {low}..{high}")
+    if args.cluster is not None and (problem := sweep.address_problem(args.cluster)):
+        problems.append(problem)
     gains: list[str] = []
     ranges: dict[str, tuple[float, float, bool]] = {}
     try:
@@ -536,7 +538,7 @@ def _connect(address: str):
 
     try:
         return Client(address, timeout=f"{sweep.CONNECT_TIMEOUT_S}s", set_as_default=False)
-    except (OSError, TimeoutError) as error:
+    except (OSError, TimeoutError, ValueError) as error:
         raise sweep.ExecutionError(
             f"cannot reach the Dask scheduler at {address}: {error}"
         ) from None

@@ -421,6 +421,38 @@ def test_resume_refuses_another_duration_scenario_or_overrides_saying_what_diffe
     assert "sweep.json is missing" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    "address, says",
+    [
+        ("notanaddress", "no port"),
+        ("10.0.0.5", "no port"),
+        ("tcp://10.0.0.5", "no port"),
+        ("10.0.0.5:port", "is not a number"),
+        ("udp://10.0.0.5:8786", "scheme udp:// is not supported"),
+        ("tcp://bad host:8786", "is not a host name"),
+    ],
+)
+@pytest.mark.parametrize("command", ["sweep", "tune"])
+def test_a_malformed_cluster_address_is_a_fast_clear_error(tmp_path, capsys, command, address,
+                                                           says):  # fmt: skip
+    out = tmp_path / "out"
+    what = ["--scenario", "paper", "--duration", "1"]
+    what += ["--runs", "1"] if command == "sweep" else ["--gains", "k_p", "--trials", "1"]
+    start = time.monotonic()
+    assert main([command, *what, "--cluster", address, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert says in err and "tcp://HOST:PORT" in err and "Traceback" not in err
+    assert time.monotonic() - start < 5 and not out.exists()
+
+
+def test_well_formed_cluster_addresses_pass_the_check():
+    from sim.sweep import address_problem
+
+    for address in ("tcp://10.0.0.5:8786", "10.0.0.5:8786", "tls://sched.lan:8786",
+                    "tcp://[::1]:8786", "localhost:8786"):  # fmt: skip
+        assert address_problem(address) is None, address
+
+
 def test_a_batch_that_raises_is_split_down_to_the_run_that_raises(monkeypatch):
     import sim.sweep
 
