@@ -1168,6 +1168,24 @@ def _sweep_from(args) -> Sweep:
     return sweep
 
 
+OUTPUTS = ("runs.csv", "summary.csv", "sweep.png", "sweep.json")  # what a sweep writes
+
+
+def remove_outputs(out: Path, names: Sequence[str]) -> list[str]:
+    """Remove the files `names` (a command's own outputs) of an earlier run from `out`, and
+    say so in one line; nothing else in `out` is touched."""
+    removed = []
+    for name in names:
+        path = out / name
+        if path.is_file() or path.is_symlink():
+            path.unlink()
+            removed.append(name)
+    if removed:
+        print(f"  removed the outputs of an earlier run in {out}: {', '.join(removed)}",
+              flush=True)  # fmt: skip
+    return removed
+
+
 class _Terminated(KeyboardInterrupt):
     pass
 
@@ -1197,6 +1215,8 @@ def command(args) -> int:
     def started(execution: Execution) -> None:  # connected: the outputs start now
         nonlocal info, table
         info = execution
+        if not args.resume:
+            remove_outputs(out, OUTPUTS)
         out.mkdir(parents=True, exist_ok=True)
         table = RunsTable(out / "runs.csv", sweep, kept)
         started_meta = {"name": sweep.name, "status": "running", "identity": identity}

@@ -898,6 +898,9 @@ class _Terminated(KeyboardInterrupt):
     pass
 
 
+OUTPUTS = ("best.toml", "trials.csv", "holdout.csv")  # what a tune writes
+
+
 def _on_sigterm(signum, frame) -> None:
     raise _Terminated()
 
@@ -963,6 +966,7 @@ def _command(args, setup: Setup, out: Path, client) -> int:
                 params_list, workers=args.workers, cluster=client, progress=progress
             )
 
+    sweep.remove_outputs(out, OUTPUTS)
     records: list[TrialRecord] = []
     start = time.perf_counter()
 

@@ -453,6 +453,23 @@ def test_well_formed_cluster_addresses_pass_the_check():
         assert address_problem(address) is None, address
 
 
+def test_a_new_sweep_removes_its_own_earlier_outputs_and_nothing_else(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    for name in ("runs.csv", "sweep.png", "sweep.json", "notes.txt"):
+        (out / name).write_text("old\n")
+    argv = ["sweep", "--scenario", "paper", "--runs", "1", "--duration", "1", "--workers", "1"]
+    assert main([*argv, "--no-plot", "--out", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert (
+        f"removed the outputs of an earlier run in {out}: runs.csv, sweep.png, sweep.json" in said
+    )
+    assert not (out / "sweep.png").exists() and (out / "notes.txt").read_text() == "old\n"
+    assert len(_rows(out / "runs.csv")) == 1 and (out / "summary.csv").is_file()
+    assert main([*argv, "--no-plot", "--resume", "--out", str(out)]) == 0
+    assert "removed" not in capsys.readouterr().out
+
+
 def test_a_batch_that_raises_is_split_down_to_the_run_that_raises(monkeypatch):
     import sim.sweep
 

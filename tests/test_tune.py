@@ -223,6 +223,20 @@ def test_ctrl_c_keeps_the_finished_trials(tmp_path, monkeypatch, capsys):
     assert "keeping the 6 finished trial(s)" in capsys.readouterr().err
 
 
+def test_a_tune_removes_its_own_earlier_outputs_and_nothing_else(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "a"
+    out.mkdir()
+    for name in ("holdout.csv", "best.toml", "notes.txt"):
+        (out / name).write_text("old\n")
+    status, out, _ = _fake_tune(tmp_path, monkeypatch, "a", stop_at=2)  # stopped: no holdout
+    assert status == 130
+    assert f"removed the outputs of an earlier run in {out}: best.toml, holdout.csv" in (
+        capsys.readouterr().out
+    )
+    assert not (out / "holdout.csv").exists() and (out / "notes.txt").read_text() == "old\n"
+    assert "stopped after 3 trials" in (out / "best.toml").read_text()
+
+
 # ---------------------------------------------------------------------------------------
 # A real tune (the batch engine, two worker processes)
 
