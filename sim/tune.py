@@ -443,6 +443,7 @@ class Setup:
     sampler_seed: int
     batch: int | None  # trials per ask; None: from the executor's size
     duration_override: float | None = None
+    scenario_duration: float | None = None  # the base scenario's own (best.toml keeps it)
 
     def params_for(self, values: dict[str, float]) -> SimParams:
         return with_changes(self.base, {f"gains.{k}": v for k, v in values.items()})
@@ -508,6 +509,7 @@ def setup_from(args) -> Setup:
         sampler_seed=args.sampler_seed,
         batch=args.batch,
         duration_override=args.duration,
+        scenario_duration=scenario.params.duration,
     )
 
 
@@ -701,8 +703,11 @@ def _differences(data: dict[str, Any], base: dict[str, Any]) -> dict[str, Any]:
 
 def scenario_toml(setup: Setup, values: dict[str, float], header: Sequence[str]) -> str:
     """A scenario file of the base with `values` as its gains: `preset` and every field that
-    differs from that preset (a scenario file's own overrides flattened in), gains always."""
+    differs from that preset (a scenario file's own overrides flattened in), gains always.
+    The duration is the base scenario's own, not the tune's --duration."""
     params = setup.params_for(values)
+    if setup.scenario_duration is not None and params.duration != setup.scenario_duration:
+        params = with_changes(params, {"duration": setup.scenario_duration})
     base_preset = setup.source if setup.source in PRESETS else _file_preset(setup.source)
     changed = _differences(to_dict(params), to_dict(load(base_preset).params))
     others = {k: v for k, v in changed.get("gains", {}).items() if k not in values}
@@ -752,6 +757,10 @@ def _header(setup: Setup, command: str, best: TrialRecord, n: int, note: str) ->
         f"  (a faulted run or an undefined metric counts as {setup.objective.penalty:g})",
         f"best of {n} trials: trial {best.number}, objective {best.objective:.6g} on {seeds}",
     ]
+    if setup.duration_override is not None:
+        own = setup.scenario_duration
+        kept = f"; this file keeps the scenario's own {own:g} s" if own is not None else ""
+        lines.append(f"trials run for --duration {setup.duration_override:g} s{kept}")
     return lines
 
 

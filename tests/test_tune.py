@@ -323,3 +323,21 @@ def test_best_toml_of_a_scenario_file_keeps_its_fields_and_preset(tmp_path):
     assert (params.gains.lambda_p, params.gains.k_p, params.gains.k_omega) == (0.61, 0.3, 1.5)
     assert params.diver.v0_n == (0.05, 0.05, 0.0) and params.seed == 4
     assert params.current.v_n == preset("strong_current").params.current.v_n
+
+
+def test_best_toml_keeps_the_base_scenario_duration_and_names_the_tune_duration(tmp_path):
+    scenario = tmp_path / "long.toml"
+    scenario.write_text('preset = "paper"\nduration = 300\n')
+    argv = ("--scenario", str(scenario), "--gains", "k_p", "--duration", "45")
+    setup = tune.setup_from(_args(*argv))
+    assert setup.base.duration == 45  # the trials' duration
+    record = tune.TrialRecord(0, 0, {"k_p": 0.3}, 1.0, {}, 0)
+    best = tmp_path / "best.toml"
+    tune.write_best(best, setup, "auv-sim tune ...", [record])
+    assert load(str(best)).params.duration == 300
+    assert "trials run for --duration 45 s; this file keeps the scenario's own 300 s" in (
+        best.read_text()
+    )
+    paper = tune.setup_from(_args("--gains", "k_p", "--duration", "45"))
+    tune.write_best(best, paper, "auv-sim tune ...", [record])
+    assert load(str(best)).params.duration == load("paper").params.duration
