@@ -10,7 +10,7 @@ x^T sigma(x) > 0, |sigma| < 1), so the feedback velocity of (16) never exceeds l
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -30,8 +30,7 @@ def saturate_integral(k: float, s: float) -> float:
     return (math.sqrt(1.0 + k * k * s * s) - 1.0) / k
 
 
-@dataclass(frozen=True, slots=True)
-class PathReference:
+class PathReference(NamedTuple):
     """What the outer loop needs from guidance, in {N}."""
 
     p_d_n: np.ndarray  # p_d, eq. (11) (plus any transition offset)

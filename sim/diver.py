@@ -9,15 +9,14 @@ through the seabed or out of the water).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from sim.params import DiverMotion, DiverParams
 
 
-@dataclass(frozen=True, slots=True)
-class DiverState:
+class DiverState(NamedTuple):
     p_n: np.ndarray
     v_n: np.ndarray
     a_n: np.ndarray

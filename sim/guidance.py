@@ -18,7 +18,7 @@ its rate stay continuous; the heading reference slews at heading_rate_max.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -32,8 +32,7 @@ _ZERO = np.zeros(3)
 _ZERO.setflags(write=False)
 
 
-@dataclass(frozen=True, slots=True)
-class GuidanceState:
+class GuidanceState(NamedTuple):
     position_mode: PositionMode
     heading_mode: HeadingMode
     gamma: float  # path parameter, rad (not wrapped)
@@ -113,12 +112,12 @@ def switch_position_mode(
         goal = gs.goal_n
     zero = np.zeros(3)
     gamma = closest_gamma(p_n, p_t_hat_n, gs.gamma)
-    new = replace(
-        gs, position_mode=mode, gamma=gamma, goal_n=goal, offset_n=zero, offset_rate_n=zero
+    new = gs._replace(
+        position_mode=mode, gamma=gamma, goal_n=goal, offset_n=zero, offset_rate_n=zero
     )
     ref = path_reference(gp, new, site_n, p_t_hat_n, v_t_hat_n)
-    return replace(
-        new, offset_n=gs.p_d_last_n - ref.p_d_n, offset_rate_n=gs.v_ff_last_n - ref.v_ff_n
+    return new._replace(
+        offset_n=gs.p_d_last_n - ref.p_d_n, offset_rate_n=gs.v_ff_last_n - ref.v_ff_n
     )
 
 

@@ -7,11 +7,11 @@ At time t = k dt a step applies the command, then runs
     guide      the path reference of the active mode (eq. 11-12, 15) and the heading target;
     control    outer loop (35)-(36), attitude (21)/(34), inner loop (33), thrust allocation;
     integrate  RK4 plant (9)-(10), diver, current, guidance state: the state at t + dt.
-Each stage is a pure function of frozen inputs that returns an immutable record (a typed
-NamedTuple, built by keyword: a frozen dataclass costs 3x more to build, and these are built
-every step). Only `sense`
-reads the true diver, and the estimate, guidance and control stages see only what it
-measured. Outputs describe time t: the state before integration and the signals computed
+Each stage is a pure function of immutable inputs that returns an immutable record. The
+state and the records are typed NamedTuples built by keyword (`_replace` for a change): they
+are built every step, and a frozen dataclass costs three times as much to build. Only
+`sense` reads the true diver, and the estimate, guidance and control stages see only what
+it measured. Outputs describe time t: the state before integration and the signals computed
 from it.
 
 Random numbers come from one stream per source (`sim.streams`), addressed by step index or
@@ -22,7 +22,6 @@ the other settings, and a step needs no generator.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -62,8 +61,7 @@ MAX_SPEED = 20.0  # m/s or rad/s: beyond this the integration has blown up
 _EPS_T = 1e-9  # s, tolerance of time comparisons on the k dt grid
 
 
-@dataclass(frozen=True, slots=True)
-class SimState:
+class SimState(NamedTuple):
     k: int  # step index
     t: float  # s, k dt
     x: np.ndarray  # (13,) plant state, see sim.vehicle
@@ -276,21 +274,21 @@ def apply_command(state: SimState, command: cmd.Command, params: SimParams) -> S
     if isinstance(command, cmd.DiverGesture):
         return apply_command(state, cmd.GESTURE_COMMANDS[command.gesture], params)
     if isinstance(command, cmd.SetHeadingMode):
-        return replace(state, guidance=replace(g, heading_mode=command.mode))
+        return state._replace(guidance=g._replace(heading_mode=command.mode))
     if isinstance(command, cmd.SetPositionMode):
         p_t_hat, v_t_hat = estimate_at(state.tracker, state.t)
         goal = None if command.goal_n is None else np.array(command.goal_n, float)
         g = switch_position_mode(
             params.guidance, g, command.mode, state.x[:3], params.site, p_t_hat, v_t_hat, goal
         )
-        return replace(state, guidance=g)
+        return state._replace(guidance=g)
     if isinstance(command, cmd.MoveDiver):
         p_n = np.array(command.p_n, float)
         p_n[2] = clamp_depth(params.diver, p_n[2])
-        return replace(state, diver=replace(state.diver, p_n=p_n))
+        return state._replace(diver=state.diver._replace(p_n=p_n))
     if isinstance(command, cmd.SetDiverVelocity):
-        diver = replace(state.diver, v_n=np.array(command.v_n, float), a_n=np.zeros(3))
-        return replace(state, diver=diver)
+        diver = state.diver._replace(v_n=np.array(command.v_n, float), a_n=np.zeros(3))
+        return state._replace(diver=diver)
     raise TypeError(f"unknown command {command!r}")
 
 
@@ -311,7 +309,7 @@ def step(
     next_state = integrate(state, params, sensed, est, guided, ctrl)
     fault = fault_of(next_state.x)
     if fault is not None:
-        return replace(state, fault=fault, frozen_outputs=outputs), outputs
+        return state._replace(fault=fault, frozen_outputs=outputs), outputs
     return next_state, outputs
 
 

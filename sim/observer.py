@@ -16,7 +16,7 @@ Integrated by forward Euler at the control step.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -24,8 +24,7 @@ from sim.params import Gains, VehicleParams
 from sim.vehicle import model_forces
 
 
-@dataclass(frozen=True, slots=True)
-class ObserverState:
+class ObserverState(NamedTuple):
     v_r_hat: np.ndarray  # (3,) body velocity relative to water, m/s
     current_hat_n: np.ndarray  # (3,) V_c estimate in {N}, m/s
 

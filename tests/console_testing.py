@@ -8,7 +8,7 @@ import importlib
 import sys
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import viser
@@ -110,7 +110,7 @@ def blow_up(session: Session) -> bool:
     if session.fault is None:
         x = session.state.x.copy()
         x[7:13] = 1e6
-        session.state = replace(session.state, x=x)
+        session.state = session.state._replace(x=x)
     return session.fault is not None
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -157,7 +156,7 @@ def test_a_numerical_fault_stops_only_this_session_and_reset_recovers(session: S
     run(session, 0.5)
     x = session.state.x.copy()
     x[7:13] = 1e6  # the vehicle "explodes": the next integration is not finite
-    session.state = replace(session.state, x=x)
+    session.state = session.state._replace(x=x)
     run(session, 0.1)
     assert session.fault is not None and "numerical fault" in session.fault
     assert Alarm.FAULT in session.alarms.active

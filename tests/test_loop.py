@@ -3,7 +3,6 @@
 import math
 import subprocess
 import sys
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -145,7 +144,7 @@ def test_a_numerical_fault_stops_the_loop_without_raising():
     loop.run_for(1.0)
     bad = loop.state.x.copy()
     bad[7] = np.nan
-    loop.state = replace(loop.state, x=bad)
+    loop.state = loop.state._replace(x=bad)
     loop.run_for(0.05)
     assert loop.state.fault is not None and "numerical fault" in loop.state.fault
     frozen_t = loop.state.t
@@ -158,7 +157,7 @@ def test_a_fix_older_than_the_estimate_is_dropped():
     loop.run_for(10.5)
     stale = UsblEvent(t_meas=9.5, t_arrival=loop.state.t, z_n=np.array([50.0, 50.0, 20.0]))
     before = loop.state.tracker
-    loop.state = replace(loop.state, pending=(stale,))
+    loop.state = loop.state._replace(pending=(stale,))
     loop.run_for(0.01)
     assert loop.state.tracker is before and loop.state.pending == ()
 

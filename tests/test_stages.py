@@ -1,7 +1,5 @@
 """The step as a chain of pure stages; random streams per source; schedules as times."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -111,7 +109,7 @@ def test_a_faulted_state_comes_back_at_once():
     bad = state.x.copy()
     bad[7] = np.inf
     with np.errstate(invalid="ignore"):
-        faulted, outputs = step(dataclasses.replace(state, x=bad), None, PAPER)
+        faulted, outputs = step(state._replace(x=bad), None, PAPER)
     assert faulted.fault is not None and outputs is not None
     again, again_outputs = step(faulted, None, PAPER)
     assert again is faulted and again_outputs is outputs
@@ -119,8 +117,8 @@ def test_a_faulted_state_comes_back_at_once():
 
 def test_the_step_is_pure():
     state = state_after(PAPER, 3.0)
-    copies = {f.name: np.copy(getattr(state, f.name)) for f in dataclasses.fields(state)
-              if isinstance(getattr(state, f.name), np.ndarray)}  # fmt: skip
+    copies = {name: np.copy(value) for name, value in state._asdict().items()
+              if isinstance(value, np.ndarray)}  # fmt: skip
     a, out_a = step(state, None, PAPER)
     b, out_b = step(state, None, PAPER)
     assert np.array_equal(a.x, b.x) and out_a.t == out_b.t
@@ -161,9 +159,7 @@ def test_guide_puts_p_d_on_the_circle_round_the_estimate():
 
 def test_control_stops_gamma_outside_r1_and_integrate_steps_the_plant():
     state = state_after(PAPER, 5.0)
-    hold = dataclasses.replace(
-        state, guidance=dataclasses.replace(state.guidance, position_mode=PositionMode.HOLD)
-    )
+    hold = state._replace(guidance=state.guidance._replace(position_mode=PositionMode.HOLD))
     *_, ctrl_hold = stages(hold, PAPER)
     assert ctrl_hold.gamma_dot == 0.0
     sensed, est, guided, ctrl = stages(state, PAPER)
