@@ -29,7 +29,7 @@ it ends and a faulted run poisons no other.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numba
@@ -71,19 +71,30 @@ class BatchRun:
     n_missed: int = 0
 
 
-def run_batch(params_list: Sequence[SimParams]) -> list[BatchRun]:
+Hook = Callable[[float], None] | None
+HOOK_EVERY = 50  # steps between two progress calls at most (and 1 % of the steps at least)
+
+
+def run_batch(params_list: Sequence[SimParams], progress: Hook = None) -> list[BatchRun]:
     """Run every scenario for its duration; run i gives what `sim.runner.run(params_list[i])`
-    gives (its Log, or its SimulationError text)."""
-    return _simulate(list(params_list), COLUMNS)
+    gives (its Log, or its SimulationError text).
+
+    `progress(fraction)`: called with the fraction of the batch's steps done (of its longest
+    run) every 1 % of them or HOOK_EVERY steps, whichever is fewer, and with 1.0 at the end.
+    An exception it raises (e.g. to cancel) abandons the batch and propagates."""
+    return _simulate(list(params_list), COLUMNS, progress)
 
 
-def batch_metrics(params_list: Sequence[SimParams]) -> list[dict[str, float] | str]:
-    """sim.metrics.metrics of each run's log, or the error text of a run that faulted.
+def batch_metrics(
+    params_list: Sequence[SimParams], progress: Hook = None
+) -> list[dict[str, float] | str]:
+    """sim.metrics.metrics of each run's log, or the error text of a run that faulted;
+    `progress` as in `run_batch`.
 
     Only the columns the metrics read (_METRIC_COLUMNS) are kept while the batch runs, a
     third of the memory of full logs; reading another one raises KeyError."""
     params_list = list(params_list)
-    runs = _simulate(params_list, _METRIC_COLUMNS)
+    runs = _simulate(params_list, _METRIC_COLUMNS, progress)
     return [run.error if run.log is None else metrics(run.log, p)
             for run, p in zip(runs, params_list, strict=True)]  # fmt: skip
 
@@ -1044,7 +1055,7 @@ class _PartialLog(Log):
         return self.data[: self.n, [self._at(name) for name in names]]
 
 
-def _simulate(ps: list[SimParams], columns: tuple[str, ...]) -> list[BatchRun]:
+def _simulate(ps: list[SimParams], columns: tuple[str, ...], progress: Hook = None):
     if not ps:
         return []
     c = _Consts(ps)
@@ -1056,9 +1067,15 @@ def _simulate(ps: list[SimParams], columns: tuple[str, ...]) -> list[BatchRun]:
             results[j] = BatchRun(store.log(int(j), 0), None)
         c, s = c.take(np.flatnonzero(~idle)), s.take(np.flatnonzero(~idle))
     k = 0
+    total = max(int(c.n_steps.max()) if c.n else 0, 1)
+    every = max(1, min(HOOK_EVERY, total // 100))
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # as float code: silent
         while c.n:
+            if progress is not None and k % every == 0:
+                progress(k / total)
             c, s, k = _advance(c, s, k, store, results)
+    if progress is not None:
+        progress(1.0)
     return results  # type: ignore[return-value]
 
 

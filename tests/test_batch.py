@@ -169,3 +169,23 @@ def test_batch_metrics_are_the_metrics_of_the_logs():
 
 def test_empty_batch():
     assert run_batch([]) == [] and batch_metrics([]) == []
+
+
+def test_the_progress_hook_reports_the_fraction_of_steps_and_can_stop_the_batch():
+    params = [with_changes(PAPER, {"duration": d, "seed": i}) for i, d in enumerate((3.0, 5.0))]
+    seen: list[float] = []
+    hooked = batch_metrics(params, progress=seen.append)
+    assert repr(hooked) == repr(batch_metrics(params))  # repr: nan == nan
+    assert seen[0] == 0.0 and seen[-1] == 1.0 and seen == sorted(seen)
+    assert 100 <= len(seen) <= 500 / 5 + 2  # every 5 steps of 500 (1 %), and at the end
+    assert max(np.diff(seen)) <= 0.011
+
+    class StopError(Exception):
+        pass
+
+    def stop(fraction: float) -> None:
+        if fraction > 0.5:
+            raise StopError
+
+    with pytest.raises(StopError):
+        run_batch(params, progress=stop)
