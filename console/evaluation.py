@@ -20,8 +20,9 @@ Process and threads:
   that is refused with a message. Jobs whose session stopped checking in for `LEASE_S`
   (a closed tab) are dropped.
 - Cancel: a waiting job is dropped; a running one stops within about a tenth of a second
-  (the worker checks a shared flag every `CHECK_EVERY` steps, and is killed and replaced
-  if it has not stopped after `CANCEL_GRACE_S`); its result is discarded.
+  (the worker checks a shared flag every `CHECK_EVERY` steps, from `sim.batch`'s progress
+  hook, and is killed and replaced if it has not stopped after `CANCEL_GRACE_S`); its
+  result is discarded.
 - A worker that dies fails only the job it ran (its session shows the error); the next
   job gets a fresh worker.
 - Results are cached per (settings, seeds, duration), so the defaults of a scenario run
@@ -63,7 +64,7 @@ Result = dict[str, float] | str  # a run's metrics, or the error text of a run t
 MAX_WAITING = 4  # jobs waiting behind the running one, across sessions
 WORKER_NICE = 10  # added to the worker's niceness (the sessions stay at 0)
 LEASE_S = 10.0  # a job whose session has not checked in for this long is dropped
-CHECK_EVERY = 50  # steps between two progress reports / cancel checks in the worker
+CHECK_EVERY = 50  # steps between two progress reports / cancel checks: sim.batch.HOOK_EVERY
 CANCEL_GRACE_S = 2.0  # a cancelled job still running after this: its worker is replaced
 POLL_S = 0.1  # dispatcher's progress and cancel polling period
 CACHE_ENTRIES = 32
@@ -244,36 +245,18 @@ def _init_worker(shared: Any, nice: int) -> None:
                     os.setpriority(os.PRIO_PROCESS, int(tid), target)
 
 
-@contextlib.contextmanager
-def _watched(job_id: int, steps_before: int, total_steps: int):
-    """Report progress and honour cancellation while a batch runs.
+def _hook(job_id: int, steps_before: int, total_steps: int, steps: int):
+    """`sim.batch`'s progress hook for one batch of the job: the fraction of the job's steps
+    done into the shared array, and a cancel (the dispatcher's stop flag) raised from it."""
+    if _SHARED is None:
+        return None
 
-    `sim.batch.batch_metrics` has no progress or stop hook, so this wraps its per-step
-    function `_advance` (private; found by name) in this worker process only. If that name
-    is gone, the batch runs unwatched: progress moves per batch only and a cancel waits
-    for the dispatcher to replace the worker."""
-    import sim.batch as batch
+    def progress(fraction: float) -> None:
+        _SHARED[1] = min((steps_before + fraction * steps) / max(total_steps, 1), 1.0)
+        if int(_SHARED[2]) == job_id:
+            raise _CancelledError
 
-    original = getattr(batch, "_advance", None)
-    if original is None or _SHARED is None:
-        yield
-        return
-    calls = 0
-
-    def advance(*args: Any, **kwargs: Any) -> Any:
-        nonlocal calls
-        if calls % CHECK_EVERY == 0:
-            _SHARED[1] = min((steps_before + calls) / max(total_steps, 1), 1.0)
-            if int(_SHARED[2]) == job_id:
-                raise _CancelledError
-        calls += 1
-        return original(*args, **kwargs)
-
-    batch._advance = advance
-    try:
-        yield
-    finally:
-        batch._advance = original
+    return progress
 
 
 def batches(runs: list[SimParams]) -> list[list[SimParams]]:
@@ -293,8 +276,7 @@ def _metrics_of(runs: list[SimParams], job_id: int) -> list[Result]:
     steps = [max(round(p.duration / p.dt) for p in part) for part in parts]
     results: list[Result] = []
     for i, part in enumerate(parts):
-        with _watched(job_id, sum(steps[:i]), sum(steps)):
-            results += batch_metrics(part)
+        results += batch_metrics(part, progress=_hook(job_id, sum(steps[:i]), sum(steps), steps[i]))
     return results
 
 
