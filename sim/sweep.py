@@ -36,7 +36,7 @@ import sys
 import time
 import uuid
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from functools import lru_cache
@@ -52,7 +52,7 @@ from sim.log import write_atomic
 from sim.params import SimParams
 
 Result = dict[str, float] | str  # a run's metrics, or the error text of a run that faulted
-Progress = Callable[[int, int], None]  # progress(runs done, runs in all)
+Progress = Callable[[float, int], None]  # progress(runs done, with those in flight; in all)
 
 ENGINE = "sim.batch.batch_metrics (numpy batch engine)"
 # Cost of a chunk of B runs of S steps in sim.batch: S * (STEP_COST_S + B * RUN_STEP_COST_S)
@@ -74,18 +74,21 @@ WORKERS_TIMEOUT_S = 120  # for a first worker to join it (chunks are sized by th
 # Evaluating runs
 
 
-def evaluate_chunk(params_list: Sequence[SimParams]) -> list[Result]:
+def evaluate_chunk(params_list: Sequence[SimParams], progress=None) -> list[Result]:
     """The unit of work sent to a worker process or a Dask worker: one chunk of runs, in one
     batch of sim.batch (a metrics dict per run, or the error text of a run that faulted).
 
     Module-level and importable (`sim.sweep.evaluate_chunk`), so workers that run the
     project's image or venv unpickle it by reference. A numerical fault is that run's error
     text (sim.batch); should the batch raise instead, its halves are run apart until the run
-    that raises is alone, and that run's row gets the exception's text.
+    that raises is alone, and that run's row gets the exception's text. `progress`: the
+    batch's hook (`sim.batch.batch_metrics`), fraction of its steps done.
     """
     params_list = list(params_list)
     try:
-        return batch_metrics(params_list)
+        if progress is None:
+            return batch_metrics(params_list)
+        return batch_metrics(params_list, progress=progress)
     except Exception as error:
         if len(params_list) == 1:
             return [f"{type(error).__name__}: {error}"]
@@ -136,9 +139,26 @@ def _chunk_error(error: BaseException) -> str:
 Deliver = Callable[[list[int], list[Result]], None]
 
 
-def _ignore_sigint() -> None:
-    """Worker initializer: Ctrl-C goes to the whole process group; only the parent acts."""
+_CHUNK_FRACTIONS: Any = None  # in a local worker: the shared fraction done of each chunk
+POLL_S = 0.5  # the parent reads the chunks' fractions this often
+
+
+def _init_worker(fractions: Any = None) -> None:
+    """Worker initializer: Ctrl-C goes to the whole process group; only the parent acts.
+    `fractions`: a shared array, one slot per chunk, for the fraction of its steps done."""
+    global _CHUNK_FRACTIONS
+    _CHUNK_FRACTIONS = fractions
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _local_chunk(slot: int, params_list: Sequence[SimParams]) -> list[Result]:
+    """evaluate_chunk in a local worker, its progress into slot `slot` of the shared array."""
+    fractions = _CHUNK_FRACTIONS
+
+    def progress(fraction: float) -> None:
+        fractions[slot] = fraction
+
+    return evaluate_chunk(params_list, progress if fractions is not None else None)
 
 
 class _LocalPool:
@@ -149,30 +169,52 @@ class _LocalPool:
         self.where = f"{self.workers} local worker process{'es' if self.workers > 1 else ''}"
         self._pool: ProcessPoolExecutor | None = None
 
-    def _new_pool(self) -> ProcessPoolExecutor:
-        import multiprocessing
-
-        context = multiprocessing.get_context("forkserver")
-        context.set_forkserver_preload(["sim.sweep"])
-        self._pool = ProcessPoolExecutor(self.workers, context, initializer=_ignore_sigint)
+    def _new_pool(self, fractions) -> ProcessPoolExecutor:
+        self._pool = ProcessPoolExecutor(
+            self.workers, self._context, initializer=_init_worker, initargs=(fractions,)
+        )
         return self._pool
 
-    def run(self, chunks: list[list[int]], params: Sequence[SimParams], deliver: Deliver) -> None:
+    def run(
+        self,
+        chunks: list[list[int]],
+        params: Sequence[SimParams],
+        deliver: Deliver,
+        in_flight: Callable[[float], None] | None = None,
+    ) -> None:
+        """`in_flight(runs)`: the runs of the unfinished chunks times the fraction of their
+        steps done, every POLL_S and before each `deliver`."""
+        import multiprocessing
+
+        self._context = multiprocessing.get_context("forkserver")
+        self._context.set_forkserver_preload(["sim.sweep"])
+        fractions = self._context.Array("d", len(chunks), lock=False)
         todo = dict(enumerate(chunks))
+
+        def report() -> None:
+            if in_flight is not None:
+                in_flight(sum(min(max(fractions[c], 0.0), 1.0) * len(todo[c]) for c in todo))
+
         for attempt in range(RETRIES + 1):
-            pool = self._new_pool()
-            futures = {pool.submit(evaluate_chunk, [params[i] for i in todo[c]]): c for c in todo}
+            pool = self._new_pool(fractions)
+            futures = {pool.submit(_local_chunk, c, [params[i] for i in todo[c]]): c for c in todo}
             broken: BaseException | None = None
-            for future in as_completed(futures):
-                c = futures[future]
-                try:
-                    results = future.result()
-                except BrokenProcessPool as error:  # a worker died: resubmit what is left
-                    broken = error
-                    continue
-                except Exception as error:
-                    results = [_chunk_error(error)] * len(todo[c])
-                deliver(todo.pop(c), results)
+            pending = set(futures)
+            while pending:
+                finished, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    c = futures[future]
+                    try:
+                        results = future.result()
+                    except BrokenProcessPool as error:  # a worker died: resubmit what is left
+                        broken = error
+                        continue
+                    except Exception as error:
+                        results = [_chunk_error(error)] * len(todo[c])
+                    indices = todo.pop(c)
+                    report()
+                    deliver(indices, results)
+                report()
             pool.shutdown()
             self._pool = None
             if not todo:
@@ -229,7 +271,11 @@ class _DaskCluster:
         self.where = f"Dask cluster {address} ({self.workers} worker threads)"
         self._futures: list = []
 
-    def run(self, chunks: list[list[int]], params: Sequence[SimParams], deliver: Deliver) -> None:
+    def run(
+        self, chunks: list[list[int]], params: Sequence[SimParams], deliver: Deliver, in_flight=None
+    ) -> None:
+        """Progress per chunk only: `in_flight` is not called (no shared memory with Dask
+        workers)."""
         from distributed import as_completed as dask_completed
 
         token = uuid.uuid4().hex[:8]
@@ -318,14 +364,28 @@ def execute(
     chunks = [list(range(i, min(i + size, n))) for i in range(0, n, size)]
     info = Execution(backend.where, backend.workers, size, len(chunks))
     done = 0
+    flying = 0.0  # runs in flight times the fraction of their steps done
+    shown = 0.0
     start = time.perf_counter()
+
+    def report(chunk_done: bool) -> None:
+        nonlocal shown
+        if progress is not None:
+            value = max(shown, done + flying)  # a resubmitted chunk starts again at 0
+            if value > shown or chunk_done:
+                shown = value
+                progress(done if value == done else value, n)
+
+    def in_flight(runs: float) -> None:
+        nonlocal flying
+        flying = runs
+        report(False)
 
     def counted(indices: list[int], results: list[Result]) -> None:
         nonlocal done
         deliver(indices, results)
         done += len(indices)
-        if progress is not None:
-            progress(done, n)
+        report(True)
 
     aborted = True
     try:
@@ -334,7 +394,7 @@ def execute(
         if progress is not None:
             progress(0, n)
         if chunks:
-            backend.run(chunks, params_list, counted)
+            backend.run(chunks, params_list, counted, in_flight)
         aborted = False
     finally:
         backend.close(abort=aborted)
@@ -360,8 +420,10 @@ def evaluate(
     - `cluster`: a Dask scheduler address such as "tcp://10.0.0.5:8786", or a connected
       `distributed.Client` (kept open: connect once for many calls); `workers` is then
       ignored, chunks run on the cluster's workers and are run again if one is lost;
-    - `progress(done, total)`: called with the number of runs finished, after each chunk
-      (e.g. a `ConsoleProgress`);
+    - `progress(done, total)`: called with the number of runs finished (an int) after each
+      chunk, and, on local workers, every POLL_S during chunks with the runs finished plus
+      the fraction done of the runs in flight (a float; never decreasing) (e.g. a
+      `ConsoleProgress`);
     - `chunk`: runs per chunk (default: `chunk_size`, from the cost and memory estimate).
 
     Local workers are started by multiprocessing's forkserver, which imports the caller's
@@ -429,7 +491,9 @@ class ConsoleProgress:
         if self._bar is not None:
             self._bar.stop()
 
-    def __call__(self, done: int, total: int) -> None:
+    def __call__(self, done: float, total: int) -> None:
+        """`done`: runs finished, plus the fraction done of the runs in flight (local workers
+        report it during a chunk); runs/s and the ETA are taken from it."""
         elapsed = time.monotonic() - self._start
         rate = done / elapsed if elapsed > 0 else 0.0
         if self._bar is not None:
@@ -445,7 +509,8 @@ class ConsoleProgress:
         shown = f"{eta:.0f} s" if math.isfinite(eta) else "-"
         pct = 100 * done / total if total else 100
         self.stream.write(
-            f"{self.label}: {done}/{total} runs ({pct:.0f} %), {rate:.2f} runs/s, ETA {shown}\n"
+            f"{self.label}: {math.floor(done)}/{total} runs ({pct:.0f} %), {rate:.2f} runs/s, "
+            f"ETA {shown}\n"
         )
         self.stream.flush()
 

@@ -302,6 +302,25 @@ def test_progress_without_a_terminal_prints_plain_lines():
     assert lines[-1].startswith("sweep t: 10/10 runs (100 %)") and "runs/s, ETA 0 s" in lines[-1]
 
 
+def test_progress_moves_during_a_chunk_on_local_workers(monkeypatch):
+    """One chunk of 4 runs on one worker: the progress rises during it, from the steps."""
+    import sim.sweep
+
+    monkeypatch.setattr(sim.sweep, "POLL_S", 0.05)
+    params = [validate({**to_dict(preset("paper").params), "duration": 15.0, "seed": s})
+              for s in range(4)]  # fmt: skip
+    seen: list[float] = []
+    evaluate(params, workers=1, chunk=4, progress=lambda d, n: seen.append(d))
+    assert seen[0] == 0 and seen[-1] == 4 and seen == sorted(seen)
+    assert any(0 < d < 4 for d in seen), seen
+    stream = io.StringIO()
+    progress = ConsoleProgress("sweep", stream=stream, every_s=0.0)
+    with progress:
+        progress(0, 200)
+        progress(37.6, 200)
+    assert "sweep: 37/200 runs (19 %)" in stream.getvalue()
+
+
 def test_the_example_sweep_files_are_valid():
     for name in ("sweep_kp_lambda.toml", "sweep_current_usbl.toml"):
         sweep = load_sweep(ROOT / "examples" / name)
