@@ -38,6 +38,7 @@ import csv
 import dataclasses
 import datetime
 import io
+import itertools
 import json
 import math
 import re
@@ -579,6 +580,15 @@ def batch_sizes(setup: Setup, batch: int) -> list[int]:
     return sizes
 
 
+def describe_sizes(sizes: Sequence[int]) -> str:
+    """The trials per batch, in order, repeats counted: "3, then 2 (x4), then 1"."""
+    parts = []
+    for size, group in itertools.groupby(sizes):
+        count = len(list(group))
+        parts.append(f"{size}" if count == 1 else f"{size} (x{count})")
+    return ", then ".join(parts)
+
+
 def _sampler(setup: Setup):
     import optuna
 
@@ -951,11 +961,12 @@ def _command(args, setup: Setup, out: Path, client) -> int:
     command_text = command_line(args, batch)
     n_runs = setup.trials * len(setup.seeds)
     sizes = batch_sizes(setup, batch)
-    shown_sizes = f"{sizes[0]}" + (f", then {batch}" if len(sizes) > 1 else "")
+    shown_sizes = describe_sizes(sizes)
     print(
         f"tune {setup.name}: {len(setup.dims)} gain(s) x {setup.trials} trials x "
         f"{len(setup.seeds)} seeds (0..{len(setup.seeds) - 1}) = {n_runs} runs of "
-        f"{setup.base.duration:g} s, in {len(sizes)} batches of trials ({shown_sizes})"
+        f"{setup.base.duration:g} s, in {len(sizes)} batch{'es' if len(sizes) > 1 else ''} "
+        f"of trials ({shown_sizes})"
     )
     print(f"  objective: {setup.objective.describe()}")
     print("  search space:")
@@ -987,8 +998,9 @@ def _command(args, setup: Setup, out: Path, client) -> int:
         shown = ", ".join(f"{k}={v:.4g}" for k, v in best.values.items())
         numbers = [r.number for r in records if r.batch == b - 1]
         first, done = min(numbers), max(numbers)
+        which = f"trial {first}" if first == done else f"trials {first}-{done}"
         print(
-            f"  batch {b}/{n}: trials {first}-{done} in {wall:.1f} s; best so far "
+            f"  batch {b}/{n}: {which} in {wall:.1f} s; best so far "
             f"{best.objective:.4f} (trial {best.number}: {shown})",
             flush=True,
         )

@@ -341,3 +341,15 @@ def test_best_toml_keeps_the_base_scenario_duration_and_names_the_tune_duration(
     paper = tune.setup_from(_args("--gains", "k_p", "--duration", "45"))
     tune.write_best(best, paper, "auv-sim tune ...", [record])
     assert load(str(best)).params.duration == load("paper").params.duration
+
+
+def test_the_batch_summary_names_every_batch_and_a_batch_of_one_trial(
+    tmp_path, monkeypatch, capsys
+):
+    status, _, calls = _fake_tune(tmp_path, monkeypatch, "a", "--trials", "6", "--batch", "2")
+    assert status == 0 and calls[:3] == [3 * 5, 2 * 5, 1 * 5]
+    said = capsys.readouterr().out
+    assert "in 3 batches of trials (3, then 2, then 1)" in said
+    assert "batch 3/3: trial 5 in" in said and "trials 5-5" not in said
+    assert tune.describe_sizes([3, 2, 2, 2, 1]) == "3, then 2 (x3), then 1"
+    assert tune.describe_sizes([4]) == "4"
