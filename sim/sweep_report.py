@@ -215,12 +215,38 @@ def _edge_marks(ax, xs: Sequence[float], counts: Sequence[int]) -> None:
     from matplotlib.transforms import blended_transform_factory
 
     edge = blended_transform_factory(ax.transData, ax.transAxes)
-    marked = [(x, k) for x, k in zip(xs, counts, strict=True) if k]
-    for x, k in marked:
-        ax.text(x, 0.985, f"×{k}", transform=edge, ha="center", va="top", color="tab:red",
-                fontsize=7, clip_on=False)  # fmt: skip
-    if marked:
-        ax.plot([], [], "x", color="tab:red", label="×n: runs faulted or never converged")
+    for x, k in zip(xs, counts, strict=True):
+        if k:  # just above the frame: never on the data
+            mark = ax.text(x, 1.005, f"×{k}", transform=edge, ha="center", va="bottom",
+                           color="tab:red", fontsize=7, clip_on=False)  # fmt: skip
+            mark.set_in_layout(False)  # the title's pad leaves room for it
+
+
+NOT_DRAWN = "red ×n: runs faulted or never converged, not drawn"
+
+
+def _config_ticks(ax, sweep: Sweep, configs, positions) -> None:
+    """Tick labels: the id and the swept values of each configuration when few, else ids."""
+    few = len(configs) <= 12 and 0 < len(sweep.axes) <= 3
+    if few:
+        labels = ["\n".join([str(c.id), *(_short(v) for v in c.values.values())])
+                  for c in configs]  # fmt: skip
+    else:
+        labels = [str(c.id) for c in configs]
+    ax.set_xticks(list(positions), labels, rotation=90 if len(configs) > 15 else 0,
+                  fontsize=8 if few else None)  # fmt: skip
+    what = "configuration" + (" (first 40)" if len(sweep.configs) > 40 else "")
+    if few:
+        what += ": id, " + ", ".join(a.path for a in sweep.axes)
+    ax.set_xlabel(what)
+
+
+def _short(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.3g}"
+    if isinstance(v, tuple | list):
+        return "[" + ", ".join(_short(x) for x in v) + "]"
+    return str(v)
 
 
 def _box(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
@@ -230,13 +256,12 @@ def _box(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
     data = [d[np.isfinite(d)] for d in data]
     ax.boxplot([d if d.size else [np.nan] for d in data], whis=(5, 95), showfliers=True)
     _edge_marks(ax, range(1, len(configs) + 1), missing)
-    ax.set_xticks(range(1, len(configs) + 1), [str(c.id) for c in configs],
-                  rotation=90 if len(configs) > 15 else 0)  # fmt: skip
-    ax.axhline(BAND_M, color="g", ls="--", lw=1, label="0.5 m")
-    ax.set_xlabel("configuration" + (" (first 40)" if len(sweep.configs) > 40 else ""))
-    ax.set_ylabel("m")
-    ax.set_title("Range max |error| after convergence (whiskers p5-p95 of the drawn runs)")
-    ax.legend(loc="upper left", fontsize=7)
+    _config_ticks(ax, sweep, configs, range(1, len(configs) + 1))
+    ax.axhline(BAND_M, color="g", ls="--", lw=1)
+    ax.set_ylabel("range max |error| after convergence, m (green: 0.5 m)")
+    title = "Range max |error| per configuration (whiskers p5-p95 of the drawn runs)"
+    marks = any(missing)  # their counts sit above the frame: the title above them
+    ax.set_title(title + ("\n" + NOT_DRAWN if marks else ""), fontsize=10, pad=14 if marks else 6)
 
 
 def _within(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
@@ -244,10 +269,8 @@ def _within(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
     fractions = [summary_statistics(results.get(c.id, []))["within_0.5m_fraction"]
                  for c in configs]  # fmt: skip
     ax.bar(range(len(configs)), fractions, color="tab:green")
-    ax.set_xticks(range(len(configs)), [str(c.id) for c in configs],
-                  rotation=90 if len(configs) > 15 else 0)  # fmt: skip
-    ax.set_ylim(0, 1.02)
-    ax.set_xlabel("configuration" + (" (first 40)" if len(sweep.configs) > 40 else ""))
+    _config_ticks(ax, sweep, configs, range(len(configs)))
+    ax.set_ylim(0, 1.0)
     ax.set_ylabel("fraction of runs")
     ax.set_title("Converged and then within r_safe ± 0.5 m")
 
@@ -375,13 +398,19 @@ def _scan(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
             for c in sweep.configs
         ]  # fmt: skip
         _edge_marks(ax, x, counts)
+        marks = any(counts)
+        if len(set(x)) > 1:  # every configuration's place, drawn or not
+            span = max(x) - min(x)
+            ax.set_xlim(min(x) - 0.05 * span, max(x) + 0.05 * span)
     else:
-        ax.set_ylim(0, 1.02)
+        marks = False
+        ax.set_ylim(0, 1.0)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7, loc="best")
     ax.set_xlabel(axis.path)
     ax.set_ylabel(sweep.metric)
-    ax.set_title(f"{sweep.metric} over the seeds (inf: not drawn)")
+    title = f"{sweep.metric} over the seeds"
+    ax.set_title(title + ("\n" + NOT_DRAWN if marks else ""), fontsize=10, pad=14 if marks else 6)
 
 
 def _scatter_panel(axis, index):

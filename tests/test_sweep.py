@@ -270,8 +270,9 @@ def test_configurations_that_do_not_converge_rank_below_and_are_marked_in_the_fi
     sweep_report._box(axes[0], sweep, results)
     sweep_report._scan(axes[1], sweep, results)
     sweep_report._scatter_panel(sweep.axes[0], None)(axes[2], sweep, results)
-    assert [t.get_text() for t in axes[0].texts] == ["×2"]
-    assert [t.get_text() for t in axes[1].texts] == ["×2"]
+    assert [t.get_text() for t in axes[0].texts if "×" in t.get_text()] == ["×2"]
+    assert [t.get_text() for t in axes[1].texts if t.get_text().startswith("×")] == ["×2"]
+    assert [t.get_text() for t in axes[0].get_xticklabels()] == ["0\n0.2", "1\n0.3"]
     assert "faulted or never converged (2)" in axes[2].get_legend_handles_labels()[1]
     plt.close(fig)
     sweep_report.write_figure(tmp_path / "sweep.png", sweep, results)
