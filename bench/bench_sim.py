@@ -1,16 +1,23 @@
 """Closed-loop step cost, real-time factor and memory of the paper scenario.
 
-    python bench/bench_sim.py [--repeats 3]
+    python bench/bench_sim.py [--repeats 3] [--instructions]
 
 Prints microseconds per step (best of the repeats, process CPU time, so other load on the
 machine inflates it less than wall time), the real-time factor of the 200 s scenario at
 dt = 0.01 s, and the peak memory the run allocates (tracemalloc) and the process RSS.
+--instructions also counts the instructions of one step under valgrind's callgrind (the
+difference between a 11 s and a 1 s run, over 1000 steps, PYTHONHASHSEED=0): a figure that
+the machine's load does not move, for comparing two versions of the step.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import re
 import resource
+import subprocess
+import sys
 import time
 import tracemalloc
 
@@ -52,9 +59,27 @@ def peak_memory() -> float:
     return peak / 2**20
 
 
+def _instructions(duration: float) -> int:
+    code = (
+        "from sim.config import preset, with_changes; from sim.runner import run; "
+        f"run(with_changes(preset('paper').params, {{'duration': {duration}}}))"
+    )
+    command = ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null"]
+    out = subprocess.run(
+        [*command, sys.executable, "-c", code],
+        capture_output=True, text=True, check=True, env={**os.environ, "PYTHONHASHSEED": "0"},
+    )  # fmt: skip
+    return int(re.search(r"Collected : (\d+)", out.stderr).group(1))
+
+
+def instructions_per_step() -> float:
+    return (_instructions(11.0) - _instructions(1.0)) / 1000
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--instructions", action="store_true", help="callgrind count (2 min)")
     args = parser.parse_args()
     us_per_step, rtf, n_steps = time_run(args.repeats)
     plant_us = time_plant()
@@ -66,6 +91,8 @@ def main() -> None:
     print(f"  real-time factor        {rtf:8.0f} x  (200 s in {200 / rtf:.2f} s wall)")
     print(f"  run memory (peak)       {peak_mib:8.1f} MiB allocated by the run (tracemalloc)")
     print(f"  process max RSS         {rss_mib:8.1f} MiB")
+    if args.instructions:
+        print(f"  instructions per step   {instructions_per_step() / 1e3:8.0f} k  (callgrind)")
 
 
 if __name__ == "__main__":
