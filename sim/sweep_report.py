@@ -354,7 +354,7 @@ def _heatmap(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
         i, j = ys.index(config.values[ax_y.path]), xs.index(config.values[ax_x.path])
         grid[i, j] = metric_value(stats, sweep.metric)
     cmap = matplotlib_cmap("viridis" if _higher_is_better(sweep.metric) else "viridis_r")
-    cmap.set_bad("lightgrey")  # yellow is good; grey: inf (never converged) or no run
+    cmap = cmap.with_extremes(bad="lightgrey")  # yellow is good; grey: inf or no run
     image = ax.imshow(np.where(np.isfinite(grid), grid, np.nan), origin="lower",
                       aspect="auto", cmap=cmap)  # fmt: skip
     what = sweep.metric if sweep.metric.endswith("_fraction") else f"{sweep.metric}, median"
