@@ -24,7 +24,7 @@ from sim.params import PlantCoefficients, VehicleParams
 def coriolis_matrix(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
     """C(nu_r) = C_RB + C_A as a matrix (Fossen 2011 eq. 6.43 and 6.55, r_g = 0).
 
-    An independent route to `model_terms`, used by the tests.
+    An independent route to the C(nu) nu of `model_forces`, used by the tests.
     """
     v, w = nu_r[:3], nu_r[3:]
     c_rb = np.zeros((6, 6))
@@ -99,7 +99,8 @@ def derivative(
     r20 = 2 * (qx * qz - qw * qy)
     r21 = 2 * (qy * qz + qw * qx)
     r22 = 1 - 2 * (qx * qx + qy * qy)
-    f1, f2, f3, f4, f5, f6 = model_forces(pc, x[7:], [r20, r21, r22], x[7:])
+    nu = x[7:]
+    f1, f2, f3, f4, f5, f6 = model_forces(pc, nu, [r20, r21, r22], nu)
     i1, i2, i3, i4, i5, i6 = pc.m_inv
     return [
         r00 * u + r01 * v + r02 * w + current_n[0],  # (9a): p_dot = R v_r + V_c
