@@ -51,12 +51,5 @@ def block(seed: int, source: Source, index: int) -> np.ndarray:
 
 
 def draw(seed: int, source: Source, i: int) -> np.ndarray:
-    """Draw i of a source: a read-only (WIDTH[source],) row."""
+    """Draw i of a source: a read-only (WIDTH[source],) row (a batch reads whole `block`s)."""
     return block(seed, source, i // BLOCK)[i % BLOCK]
-
-
-def draws(seed: int, source: Source, start: int, stop: int) -> np.ndarray:
-    """Draws start..stop-1 as one (stop - start, WIDTH) array (for a batch)."""
-    first, last = start // BLOCK, (stop - 1) // BLOCK
-    rows = np.vstack([block(seed, source, b) for b in range(first, last + 1)])
-    return rows[start - first * BLOCK : stop - first * BLOCK]

@@ -33,11 +33,10 @@ def test_a_stream_draw_is_addressed_by_index_not_by_history():
     streams.block.cache_clear()
     assert np.array_equal(streams.draw(3, Source.DIVER, 10), early)
     assert np.array_equal(streams.draw(3, Source.DIVER, 5000), late)
-    across_blocks = streams.draws(3, Source.DIVER, 1020, 1030)
-    assert np.array_equal(across_blocks[4], streams.draw(3, Source.DIVER, 1024))
+    assert np.array_equal(streams.block(3, Source.DIVER, 1)[0], streams.draw(3, Source.DIVER, 1024))
     assert not np.array_equal(streams.draw(3, Source.CURRENT, 10), early)  # sources differ
     assert not np.array_equal(streams.draw(4, Source.DIVER, 10), early)  # seeds differ
-    usbl = streams.draws(0, Source.USBL, 0, 2000)
+    usbl = np.vstack([streams.block(0, Source.USBL, b) for b in range(2)])
     assert np.all((usbl[:, 3] >= 0.0) & (usbl[:, 3] < 1.0))  # the uniform column
     assert abs(usbl[:, :3].std() - 1.0) < 0.05
 
