@@ -416,13 +416,6 @@ def _model_forces(md: _Model, nu: np.ndarray, down: np.ndarray, nu_damped: np.nd
     return f
 
 
-def _model_forces_linear(md: _Model, v: np.ndarray, omega: np.ndarray, down: np.ndarray):
-    """The first three rows of _model_forces(md, (v, omega), down, (v, omega))."""
-    a = md.m[:3] * v
-    f = omega[_P1] * a[_P2] - omega[_P2] * a[_P1] + (md.d_lin[:3] + md.d_quad[:3] * np.abs(v)) * v
-    return f - md.net * down
-
-
 _C_X1, _C_Y1 = np.array([4, 5, 3, 1, 2, 0]), np.array([2, 0, 1, 2, 0, 1])  # q a3, r a1, ...
 _C_X2, _C_Y2 = np.array([5, 3, 4, 2, 0, 1]), np.array([1, 2, 0, 1, 2, 0])  # r a2, p a3, ...
 _C_B1, _C_B2 = np.array([5, 3, 4]), np.array([4, 5, 3])  # b3 b1 b2, b2 b3 b1
@@ -662,7 +655,8 @@ def _process_noise(q: np.ndarray, dt: np.ndarray) -> np.ndarray:
 def _observer(c: _Consts, s: _State, v_ground_b, omega, R) -> tuple[np.ndarray, np.ndarray]:
     """sim.observer.step_observer: forward Euler of the model-based current observer."""
     vr, ch = s.v_r_hat, s.c_hat
-    f = c.nominal.m_inv[:3] * (s.tau[:3] - _model_forces_linear(c.nominal, vr, omega, R[2]))
+    nu = np.concatenate((vr, omega))
+    f = c.nominal.m_inv[:3] * (s.tau[:3] - _model_forces(c.nominal, nu, R[2], nu)[:3])  # (10)
     y = v_ground_b - vr - _rt(R, ch)  # innovation y~ = v_g - v_r_hat - R^T V_c_hat
     return vr + c.dt * f + c.l1 * y, ch + c.l2 * _r(R, y)
 
