@@ -58,22 +58,23 @@ from enum import Enum
 from typing import Any
 
 from sim.params import GuidanceParams, SimParams
+from sim.sweep_report import BAND_M, range_errors
 
 Result = dict[str, float] | str  # a run's metrics, or the error text of a run that faulted
 
 MAX_WAITING = 4  # jobs waiting behind the running one, across sessions
 WORKER_NICE = 10  # added to the worker's niceness (the sessions stay at 0)
 LEASE_S = 10.0  # a job whose session has not checked in for this long is dropped
-CHECK_EVERY = 50  # steps between two progress reports / cancel checks: sim.batch.HOOK_EVERY
 CANCEL_GRACE_S = 2.0  # a cancelled job still running after this: its worker is replaced
 POLL_S = 0.1  # dispatcher's progress and cancel polling period
 CACHE_ENTRIES = 32
+WORKER_DIED = (
+    "the evaluation process stopped unexpectedly (it may have run out of memory); "
+    "the console keeps running: press Evaluate to try again"
+)
 MAX_BATCH_ROWS = 1_000_000  # logged rows one batch holds (about 210 MB in the worker)
-BAND_M = 0.5  # r_safe +- 0.5 m, as sim.sweep_report
-RANGE_ERROR = "range_max_abs_error_m"
 # Imported once by the forkserver (not niced), so a fresh worker starts ready.
 WORKER_PRELOAD = ["console.evaluation", "sim.batch", "sim.sweep_report", "matplotlib.pyplot"]
-ENGINE = "sim.batch.batch_metrics (numpy batch: every run of a job in one batch)"
 
 # Colours of the figure (the console's dark theme): the session's gains and the defaults.
 CANDIDATE_COLOR = "#2bb3c0"
@@ -130,8 +131,6 @@ class Outcome:
     better: int  # seeds on which the candidate's range max error is lower
     worse: int
     png: bytes
-    wall_s: float  # from the start of the run to the result, in the worker
-    cpu_s: float  # worker CPU time
     runs_computed: int  # runs simulated (the rest came from the cache)
 
     @property
@@ -144,7 +143,6 @@ class JobStatus:
     """A consistent view of a job, for the GUI."""
 
     state: JobState
-    version: int
     progress: float  # 0..1 of the steps of the running batch
     place: int  # 1 = next in line (QUEUED only)
     outcome: Outcome | None
@@ -169,7 +167,6 @@ class Job:
         self._evaluator = evaluator
         self._lock = threading.Lock()
         self._state = JobState.QUEUED
-        self._version = 0
         self._progress = 0.0
         self._place = 0
         self._outcome: Outcome | None = None
@@ -186,7 +183,6 @@ class Job:
             elapsed = end - self._started if self._started else 0.0
             return JobStatus(
                 self._state,
-                self._version,
                 self._progress,
                 self._place,
                 self._outcome,
@@ -215,7 +211,6 @@ class Job:
                 self._started = time.monotonic()
             elif "state" in changes and self._started:
                 self._finished = time.monotonic()
-            self._version += 1
 
 
 # ---------------------------------------------------------------------------------------
@@ -248,8 +243,6 @@ def _init_worker(shared: Any, nice: int) -> None:
 def _hook(job_id: int, steps_before: int, total_steps: int, steps: int):
     """`sim.batch`'s progress hook for one batch of the job: the fraction of the job's steps
     done into the shared array, and a cancel (the dispatcher's stop flag) raised from it."""
-    if _SHARED is None:
-        return None
 
     def progress(fraction: float) -> None:
         _SHARED[1] = min((steps_before + fraction * steps) / max(total_steps, 1), 1.0)
@@ -290,9 +283,7 @@ class _Work:
     candidate_cached: list[Result] | None
     defaults_cached: list[Result] | None
     defaults_is_candidate: bool
-    r_safe: float
     title: str
-    engine: str = "batch"  # "batch"; tests also use "crash" (the worker dies)
 
 
 def work(job: _Work) -> Outcome:
@@ -300,11 +291,7 @@ def work(job: _Work) -> Outcome:
     batch), then statistics and the figure."""
     from sim.sweep_report import summary_statistics
 
-    start, cpu = time.perf_counter(), time.process_time()
-    if _SHARED is not None:
-        _SHARED[0], _SHARED[1] = job.job_id, 0.0
-    if job.engine == "crash":
-        os._exit(3)
+    _SHARED[0], _SHARED[1] = job.job_id, 0.0
     runs = (job.candidate_runs or []) + (job.defaults_runs or [])
     results = _metrics_of(runs, job.job_id) if runs else []
     n_c = len(job.candidate_runs or [])
@@ -317,9 +304,7 @@ def work(job: _Work) -> Outcome:
         defaults = job.defaults_cached
     assert candidate is not None and defaults is not None
     better, worse = paired(candidate, defaults)
-    png = render_figure(candidate, defaults, job.r_safe, job.title, better, worse)
-    if _SHARED is not None:
-        _SHARED[1] = 1.0
+    png = render_figure(candidate, defaults, job.title, better, worse)
     return Outcome(
         candidate,
         defaults,
@@ -328,31 +313,19 @@ def work(job: _Work) -> Outcome:
         better,
         worse,
         png,
-        time.perf_counter() - start,
-        time.process_time() - cpu,
         len(runs),
     )
 
 
-def range_errors(results: Sequence[Result]) -> list[float]:
-    """Range max error per run; inf for a run that faulted or never converged."""
-    out = []
-    for r in results:
-        value = math.inf if isinstance(r, str) else r.get(RANGE_ERROR, math.nan)
-        out.append(value if math.isfinite(value) else math.inf)
-    return out
-
-
 def paired(candidate: Sequence[Result], defaults: Sequence[Result]) -> tuple[int, int]:
     """(seeds where the candidate's range max error is lower, where it is higher)."""
-    pairs = list(zip(range_errors(candidate), range_errors(defaults), strict=True))
-    return sum(c < d for c, d in pairs), sum(c > d for c, d in pairs)
+    c, d = range_errors(candidate), range_errors(defaults)
+    return int((c < d).sum()), int((c > d).sum())
 
 
 def render_figure(
     candidate: Sequence[Result],
     defaults: Sequence[Result],
-    r_safe: float,
     title: str,
     better: int,
     worse: int,
@@ -365,7 +338,7 @@ def render_figure(
     import matplotlib.pyplot as plt
     import numpy as np
 
-    c_err, d_err = np.array(range_errors(candidate)), np.array(range_errors(defaults))
+    c_err, d_err = range_errors(candidate), range_errors(defaults)
     n = len(c_err)
     finite = np.concatenate([c_err[np.isfinite(c_err)], d_err[np.isfinite(d_err)]])
     top = max(float(finite.max()) * 1.08 if finite.size else 1.0, BAND_M * 1.3)
@@ -470,7 +443,6 @@ class Evaluator:
         self.nice = nice
         self.lease_s = lease_s
         self.cache = _Cache()
-        self.engine = "batch"  # tests: "crash"
         self._cond = threading.Condition()
         self._waiting: deque[Job] = deque()
         self._running: Job | None = None
@@ -479,7 +451,6 @@ class Evaluator:
         self._shared = self._context.Array("d", [0.0, 0.0, -1.0], lock=False)
         self._thread: threading.Thread | None = None
         self._closed = False
-        self.jobs_run = 0
         self.workers_started = 0
 
     # -- any thread ----------------------------------------------------------------------
@@ -521,10 +492,6 @@ class Evaluator:
             elif job is self._running:
                 self._shared[2] = float(job.id)
             self._cond.notify_all()
-
-    def waiting(self) -> int:
-        with self._cond:
-            return len(self._waiting)
 
     def worker_pids(self) -> list[int]:
         pool = self._pool
@@ -577,7 +544,6 @@ class Evaluator:
             finally:
                 with self._cond:
                     self._running = None
-                    self.jobs_run += 1
 
     def _work_for(self, job: Job) -> tuple[_Work, list[tuple[tuple, str]]]:
         """The worker's task, with what the cache already has, and the keys to store."""
@@ -597,9 +563,7 @@ class Evaluator:
                 c_cached,
                 d_cached,
                 same,
-                r.candidate.guidance.r_safe,
                 title,
-                self.engine,
             ),
             store,
         )
@@ -640,11 +604,10 @@ class Evaluator:
                 job._update(state=JobState.CANCELLED, error=job.cancel_reason or "cancelled")
                 return
             except BrokenProcessPool:
-                self._pool = None
                 if cancel_seen is not None or self._closed:  # replaced on purpose
                     job._update(state=JobState.CANCELLED, error=job.cancel_reason)
                 else:
-                    job._update(state=JobState.FAILED, error=self._death_text())
+                    job._update(state=JobState.FAILED, error=WORKER_DIED)
                 self._kill_worker()
                 return
             except Exception as error:
@@ -668,12 +631,6 @@ class Evaluator:
         for key, side in store:
             self.cache.put(key, outcome.candidate if side == "candidate" else outcome.defaults)
         job._update(state=JobState.DONE, outcome=outcome, progress=1.0)
-
-    def _death_text(self) -> str:
-        return (
-            "the evaluation process stopped unexpectedly (it may have run out of memory); "
-            "the console keeps running: press Evaluate to try again"
-        )
 
 
 _EVALUATOR: Evaluator | None = None

@@ -25,6 +25,8 @@ import numpy as np
 import viser
 
 from console.evaluation import (
+    CANDIDATE_COLOR,
+    DEFAULTS_COLOR,
     EvalRequest,
     Evaluator,
     Job,
@@ -281,7 +283,7 @@ def _fmt(v: float, scale: float = 1.0, digits: int = 2) -> str:
 
 _FONT = "font-family:Inter,Helvetica,sans-serif"
 _MUTED, _TEXT = "#8795a1", "#e8edf1"
-_CAND, _DEF = "#2bb3c0", "#ffb000"  # as console.evaluation's figure
+_CAND, _DEF = CANDIDATE_COLOR, DEFAULTS_COLOR  # as the figure
 _WARN, _RED, _OK = "#ffb000", "#ff4d4f", "#2fbf71"
 _CELL = "text-align:right;white-space:nowrap;vertical-align:top;"
 
@@ -508,7 +510,7 @@ class EvaluationPanel:
         n = self._seeds()
         if self.evaluate_button.label != self._button_label(n):
             self.evaluate_button.label = self._button_label(n)
-        if session.scenario.params.duration != self._duration_hi:
+        if duration_bounds(session.scenario.params.duration).hi != self._duration_hi:
             self._set_duration_range(session.scenario.params.duration)
         in_flight = status is not None and status.in_flight
         if self.progress.visible != in_flight:

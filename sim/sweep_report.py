@@ -172,7 +172,7 @@ def _higher_is_better(metric: str) -> bool:
     return metric in ("within_0.5m_fraction", "converged_fraction")
 
 
-def _range_errors(results: Sequence[Result]) -> np.ndarray:
+def range_errors(results: Sequence[Result]) -> np.ndarray:
     """Range max error per run; inf for a run that faulted or never converged."""
     values = [
         math.inf
@@ -251,7 +251,7 @@ def _short(v) -> str:
 
 def _box(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
     configs = sweep.configs[:40]
-    data = [_range_errors(results.get(c.id, [])) for c in configs]
+    data = [range_errors(results.get(c.id, [])) for c in configs]
     missing = [int(np.sum(~np.isfinite(d))) for d in data]
     data = [d[np.isfinite(d)] for d in data]
     ax.boxplot([d if d.size else [np.nan] for d in data], whis=(5, 95), showfliers=True)
@@ -293,12 +293,12 @@ def _cdf(ax, sweep: Sweep, results: dict[int, list[Result]]) -> None:
     if len(configs) <= CDF_LINES:
         cmap = matplotlib_cmap()
         for i, config in enumerate(configs):
-            _ecdf(ax, _range_errors(results.get(config.id, [])), lw=1.2,
+            _ecdf(ax, range_errors(results.get(config.id, [])), lw=1.2,
                   color=cmap(i / max(len(configs) - 1, 1)),
                   label=f"{config.id}: {config.label}")  # fmt: skip
         ax.set_title("CDF per configuration (faulted or never converged: never reached)")
     else:
-        per_config = [_range_errors(results.get(c.id, [])) for c in configs]
+        per_config = [range_errors(results.get(c.id, [])) for c in configs]
         pooled = np.concatenate([e for e in per_config if e.size] or [np.empty(0)])
         worst = np.asarray([e.max() for e in per_config if e.size])
         _ecdf(ax, pooled, color="k", lw=1.5, label="all runs")
