@@ -11,6 +11,21 @@ from sim.log import Log
 from sim.params import SimParams
 
 CONVERGED_BAND_M = 0.25  # |range - r_safe| that counts as having converged
+METRIC_NAMES = (  # the keys of `metrics`, in its order
+    "duration_s",
+    "r_safe_m",
+    "convergence_time_s",
+    "range_mean_m",
+    "range_max_abs_error_m",
+    "range_rmse_m",
+    "heading_error_to_site_final_deg",
+    "heading_error_to_site_mean_deg",
+    "roll_pitch_max_deg",
+    "current_estimate_error_final_mps",
+    "diver_position_rmse_m",
+    "diver_velocity_rmse_mps",
+    "thruster_saturation_fraction",
+)
 
 
 def metrics(log: Log, params: SimParams) -> dict[str, float]:

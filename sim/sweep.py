@@ -21,7 +21,6 @@ cluster in docs/cluster.md.
 
 from __future__ import annotations
 
-import copy
 import csv
 import dataclasses
 import hashlib
@@ -39,7 +38,6 @@ from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +47,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from sim.batch import batch_metrics
 from sim.config import PRESETS, ConfigError, field_problems, load, read_table, to_dict, validate
 from sim.log import write_atomic
+from sim.metrics import METRIC_NAMES
 from sim.params import SimParams
 
 Result = dict[str, float] | str  # a run's metrics, or the error text of a run that faulted
@@ -96,11 +95,9 @@ def evaluate_chunk(params_list: Sequence[SimParams], progress=None) -> list[Resu
     return evaluate_chunk(params_list[:half]) + evaluate_chunk(params_list[half:])
 
 
-@lru_cache(maxsize=1)
 def metric_names() -> tuple[str, ...]:
-    """The keys of `sim.metrics.metrics`, in its order (from a 0.1 s run of the defaults)."""
-    (figures,) = batch_metrics([validate({"duration": 0.1})])
-    return tuple(figures)
+    """The keys of `sim.metrics.metrics`, in its order."""
+    return METRIC_NAMES
 
 
 def available_cores() -> int:
@@ -720,23 +717,22 @@ def _check_path(path: str, data: dict[str, Any]) -> str | None:
     return None
 
 
-def _set(data: dict[str, Any], path: str, value: Any) -> None:
-    parts, index = _split(path)
-    node = data
-    for part in parts[:-1]:
-        node = node[part]
-    if index is None:
-        node[parts[-1]] = value
-    else:
-        vector = list(node[parts[-1]])
-        vector[index] = value
-        node[parts[-1]] = tuple(vector)
-
-
 def _with(data: dict[str, Any], values: dict[str, Any]) -> dict[str, Any]:
-    out = copy.deepcopy(data)
+    """`data` with the dotted paths set; `data` itself is unchanged (only the tables along
+    each path are copied: a deep copy per configuration cost 5x its validation)."""
+    out = dict(data)
     for path, value in values.items():
-        _set(out, path, value)
+        parts, index = _split(path)
+        node = out
+        for part in parts[:-1]:
+            node[part] = dict(node[part])
+            node = node[part]
+        if index is None:
+            node[parts[-1]] = value
+        else:
+            vector = list(node[parts[-1]])
+            vector[index] = value
+            node[parts[-1]] = tuple(vector)
     return out
 
 

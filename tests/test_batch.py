@@ -19,7 +19,7 @@ from sim.batch import BatchRun, batch_metrics, run_batch
 from sim.config import preset, with_changes
 from sim.log import COLUMNS, INDEX, Log
 from sim.loop import init_state, step
-from sim.metrics import metrics
+from sim.metrics import METRIC_NAMES, metrics
 from sim.runner import SimulationError, run
 
 PAPER = preset("paper").params
@@ -165,6 +165,7 @@ def test_batch_metrics_are_the_metrics_of_the_logs():
     params = [replace(PAPER, duration=20.0, seed=s) for s in range(3)]
     for p, figures, got in zip(params, batch_metrics(params), run_batch(params), strict=True):
         assert_metrics_close(figures, metrics(got.log, p))
+        assert tuple(figures) == METRIC_NAMES  # the names sweeps and tunes write
 
 
 def test_empty_batch():
