@@ -234,26 +234,31 @@ class _LocalPool:
                 process.join(5)
 
 
+def connect(address: str):
+    """A `distributed.Client` of the scheduler at `address`, or ExecutionError saying why not."""
+    from distributed import Client
+
+    if problem := address_problem(address):
+        raise ExecutionError(problem)
+    try:
+        return Client(address, timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as error:
+        raise ExecutionError(f"cannot reach the Dask scheduler at {address}: {error}") from None
+
+
+def worker_threads(scheduler_info: dict) -> int:
+    """The worker threads a scheduler reports (`Client.scheduler_info()`)."""
+    return sum(w.get("nthreads", 1) for w in scheduler_info.get("workers", {}).values())
+
+
 class _DaskCluster:
     """Chunks submitted to an existing Dask distributed scheduler, streamed back as done."""
 
     def __init__(self, cluster):
         """`cluster`: a scheduler address (connected here, closed at the end) or a
         `distributed.Client` the caller owns (left open, for many calls in a row)."""
-        from distributed import Client
-
         self._own = isinstance(cluster, str)
-        if self._own:
-            if problem := address_problem(cluster):
-                raise ExecutionError(problem)
-            try:
-                self.client = Client(cluster, timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False)
-            except (OSError, TimeoutError, ValueError) as error:
-                raise ExecutionError(
-                    f"cannot reach the Dask scheduler at {cluster}: {error}"
-                ) from None
-        else:
-            self.client = cluster
+        self.client = connect(cluster) if self._own else cluster
         info = self.client.scheduler_info()
         if not info.get("workers"):  # e.g. an adaptive cluster still starting its workers
             print(f"  waiting up to {WORKERS_TIMEOUT_S} s for a Dask worker", flush=True)
@@ -263,7 +268,7 @@ class _DaskCluster:
                 self.close(abort=False)
                 raise ExecutionError(f"no Dask worker joined {cluster}") from None
             info = self.client.scheduler_info()
-        self.workers = sum(w.get("nthreads", 1) for w in info.get("workers", {}).values())
+        self.workers = worker_threads(info)
         address = info.get("address", cluster if self._own else "?")
         self.where = f"Dask cluster {address} ({self.workers} worker threads)"
         self._futures: list = []

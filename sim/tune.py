@@ -535,23 +535,6 @@ def _failed_runs(results: Sequence[sweep.Result]) -> int:
     )
 
 
-def _connect(address: str):
-    """One client for the whole tune (every batch and the held-out check use it)."""
-    from distributed import Client
-
-    try:
-        return Client(address, timeout=f"{sweep.CONNECT_TIMEOUT_S}s", set_as_default=False)
-    except (OSError, TimeoutError, ValueError) as error:
-        raise sweep.ExecutionError(
-            f"cannot reach the Dask scheduler at {address}: {error}"
-        ) from None
-
-
-def _threads(client) -> int:
-    info = client.scheduler_info()
-    return max(1, sum(w.get("nthreads", 1) for w in info.get("workers", {}).values()))
-
-
 def startup_trials(setup: Setup) -> int:
     """TPE's random start-up trials (trial 0 included): 3 to 10, a quarter of the trials."""
     return 0 if setup.sampler == "random" else min(10, max(3, setup.trials // 4))
@@ -937,7 +920,7 @@ def command(args) -> int:
         raise TuneError("arguments", [f"--out {out}: exists and is not a directory"])
     if args.cluster:
         try:
-            client = _connect(args.cluster)
+            client = sweep.connect(args.cluster)
         except sweep.ExecutionError as error:
             print(f"auv-sim: {error}", file=sys.stderr)
             return 2
@@ -952,7 +935,7 @@ def _command(args, setup: Setup, out: Path, client) -> int:
     """The tune, on `client` (a connected distributed.Client) or local worker processes."""
     tty = sys.stderr.isatty()
     if client is not None:
-        workers = _threads(client)
+        workers = max(1, sweep.worker_threads(client.scheduler_info()))
         where = f"Dask cluster {args.cluster} ({workers} worker threads)"
     else:
         workers = args.workers or sweep.available_cores()
