@@ -21,6 +21,7 @@ cluster in docs/cluster.md.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import hashlib
@@ -1252,12 +1253,27 @@ def remove_outputs(out: Path, names: Sequence[str]) -> list[str]:
     return removed
 
 
-class _Terminated(KeyboardInterrupt):
-    pass
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that a stop keeps what finished (sweep and tune)."""
 
 
-def _on_sigterm(signum, frame) -> None:
-    raise _Terminated()
+@contextlib.contextmanager
+def sigterm_stops():
+    """Within: SIGTERM raises Terminated (the previous handler comes back after)."""
+
+    def on_sigterm(signum, frame) -> None:
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def stop_status(stop: KeyboardInterrupt) -> int:
+    """The exit code of a stop: 143 after SIGTERM, 130 after Ctrl-C."""
+    return 143 if isinstance(stop, Terminated) else 130
 
 
 def command(args) -> int:
@@ -1295,9 +1311,8 @@ def command(args) -> int:
 
     status = 0
     start = time.perf_counter()
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        with ConsoleProgress(f"sweep {sweep.name}") as progress:
+        with sigterm_stops(), ConsoleProgress(f"sweep {sweep.name}") as progress:
             execute([s.params for s in specs], deliver, workers=args.workers,
                     cluster=args.cluster, chunk=args.chunk, progress=progress,
                     started=started)  # fmt: skip
@@ -1305,11 +1320,10 @@ def command(args) -> int:
         print(f"auv-sim: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as stop:
-        status = 143 if isinstance(stop, _Terminated) else 130
+        status = stop_status(stop)
         finished = len(table.rows) if table else 0
         print(f"\nauv-sim: stopped; keeping the {finished} finished runs", file=sys.stderr)
     finally:
-        signal.signal(signal.SIGTERM, previous)
         if table is not None:
             table.finish()
     if table is not None:

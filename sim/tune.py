@@ -43,7 +43,6 @@ import json
 import math
 import re
 import shlex
-import signal
 import sys
 import time
 import warnings
@@ -896,19 +895,7 @@ def add_arguments(p) -> None:
     where.add_argument("--cluster", metavar="ADDRESS", help="Dask scheduler, tcp://HOST:8786")
 
 
-class _Terminated(KeyboardInterrupt):
-    pass
-
-
 OUTPUTS = ("best.toml", "trials.csv", "holdout.csv")  # what a tune writes
-
-
-def _on_sigterm(signum, frame) -> None:
-    raise _Terminated()
-
-
-def _stopped(stop: KeyboardInterrupt) -> int:
-    return 143 if isinstance(stop, _Terminated) else 130
 
 
 def command(args) -> int:
@@ -989,42 +976,40 @@ def _command(args, setup: Setup, out: Path, client) -> int:
         )
 
     status = 0
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    try:
+    with sweep.sigterm_stops():
         try:
-            search(setup, batch, evaluate, records, after_batch)
-        except KeyboardInterrupt as stop:
-            status = _stopped(stop)
-            print(f"\nauv-sim: stopped; keeping the {len(records)} finished trial(s)",
-                  file=sys.stderr)  # fmt: skip
-        if not records:
-            return status
-        search_wall = time.perf_counter() - start
-        best = best_of(records)
-        ran = len(records) * len(setup.seeds)
-        print(f"  {len(records)} trials ({ran} runs) in {search_wall:.1f} s "
-              f"({ran / search_wall:.2f} runs/s)")  # fmt: skip
-        write_trials(out / "trials.csv", setup, records)
-        partial = "" if status == 0 else f" (stopped after {len(records)} trials)"
-        write_best(out / "best.toml", setup, command_text, records, partial)
-        written = [out / "best.toml", out / "trials.csv"]
-        print(_best_lines(setup, records))
-        if status == 0 and setup.holdout:
             try:
-                extra = _holdout(setup, best, evaluate, out)
+                search(setup, batch, evaluate, records, after_batch)
             except KeyboardInterrupt as stop:
-                status = _stopped(stop)
-                print("\nauv-sim: stopped during the held-out check", file=sys.stderr)
-            else:
-                write_best(out / "best.toml", setup, command_text, records, "", extra)
-                written.append(out / "holdout.csv")
-        print(f"  total {time.perf_counter() - start:.1f} s")
-        print("wrote " + ", ".join(str(p) for p in written))
-    except sweep.ExecutionError as error:
-        print(f"auv-sim: {error}", file=sys.stderr)
-        return 2
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+                status = sweep.stop_status(stop)
+                print(f"\nauv-sim: stopped; keeping the {len(records)} finished trial(s)",
+                      file=sys.stderr)  # fmt: skip
+            if not records:
+                return status
+            search_wall = time.perf_counter() - start
+            best = best_of(records)
+            ran = len(records) * len(setup.seeds)
+            print(f"  {len(records)} trials ({ran} runs) in {search_wall:.1f} s "
+                  f"({ran / search_wall:.2f} runs/s)")  # fmt: skip
+            write_trials(out / "trials.csv", setup, records)
+            partial = "" if status == 0 else f" (stopped after {len(records)} trials)"
+            write_best(out / "best.toml", setup, command_text, records, partial)
+            written = [out / "best.toml", out / "trials.csv"]
+            print(_best_lines(setup, records))
+            if status == 0 and setup.holdout:
+                try:
+                    extra = _holdout(setup, best, evaluate, out)
+                except KeyboardInterrupt as stop:
+                    status = sweep.stop_status(stop)
+                    print("\nauv-sim: stopped during the held-out check", file=sys.stderr)
+                else:
+                    write_best(out / "best.toml", setup, command_text, records, "", extra)
+                    written.append(out / "holdout.csv")
+            print(f"  total {time.perf_counter() - start:.1f} s")
+            print("wrote " + ", ".join(str(p) for p in written))
+        except sweep.ExecutionError as error:
+            print(f"auv-sim: {error}", file=sys.stderr)
+            return 2
     return status
 
 
