@@ -27,6 +27,7 @@ API (all coroutines run on the caller's asyncio loop)::
     await client.send_gui_value(uuid, 1e9)          # any value: out of range, wrong type...
     await client.send_camera(position=(0, -5, -2))  # optional later camera moves
     await client.wait_for(lambda c: "/auv" in c.poses, timeout=5.0)  # -> bool
+    await client.read_until_closed(timeout=5.0)     # -> the server's close code, or None
     client.frames, client.bytes_received           # raw traffic counters
     await client.close()
 
@@ -188,6 +189,22 @@ class ViserWsClient:
                 return False
             await self.receive_one(min(left, 0.2))
         return True
+
+    async def read_until_closed(self, timeout: float) -> int | None:
+        """Read (and drop) frames until the server closes the connection or ``timeout`` s
+        pass; return the close code the server sent (None if it did not close in time).
+
+        Waiting on ``ws.wait_closed()`` alone is not enough: with 16 frames unread,
+        websockets stops reading the socket, never sees the server's close frame and waits
+        for the server's close timeout instead."""
+        try:
+            async with asyncio.timeout(timeout):
+                while True:
+                    await self.ws.recv()
+        except websockets.ConnectionClosed:
+            return self.ws.close_code
+        except TimeoutError:
+            return None
 
     def gui_uuid(self, label: str) -> str:
         """The uuid of the (first) GUI element with this label; KeyError if none."""

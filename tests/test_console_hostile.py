@@ -309,8 +309,7 @@ def test_a_message_over_the_cap_drops_only_its_connection() -> None:
                 assert await poll(lambda: server.guard.dropped["FileTransferPart"] == 1)
                 assert hostile.ws.close_code is None  # and the connection stays open
                 await hostile.send({**full_part, "content": b"x" * (MAX_MESSAGE_BYTES + 1)})
-                await asyncio.wait_for(hostile.ws.wait_closed(), 10)
-                assert hostile.ws.close_code == 1009  # message too big
+                assert await hostile.read_until_closed(10) == 1009  # message too big
                 t = {cid: s.state.t for cid, s in server.sessions().items()}
                 await good.receive_for(1.0)
                 assert await poll(lambda: len(server.sessions()) == 1)

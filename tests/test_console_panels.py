@@ -16,7 +16,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from console_testing import VirtualClock, blow_up, offline_view, wait_until
+from console_testing import TIMEOUT_S, VirtualClock, blow_up, offline_view, wait_until
 from viser import UploadedFile
 from viser._messages import GuiUpdateMessage
 
@@ -532,10 +532,18 @@ def test_export_counters_change_under_the_lock(
     sent: `+=` on either without the lock can lose a count (the hostile test's exact sum)."""
     exports = LockCheckedExports()
     monkeypatch.setattr(view_module, "EXPORTS", exports)
+    second_press_made = threading.Event()
+
+    def held_export(snapshot: object, kind: str, when: object = None) -> tuple[str, bytes]:
+        second_press_made.wait(TIMEOUT_S)  # else the first may be sent before the second
+        return "events.csv", b""
+
+    monkeypatch.setattr(export_module, "export", held_export)
     viewer = StandInViewer()
     with ticking(view):
         view.download("events", viewer)  # type: ignore[arg-type]
         view.download("events", viewer)  # type: ignore[arg-type]
+        second_press_made.set()
         assert wait_until(lambda: exports.sent == 1 and exports.idle())
     assert exports.refused == 1 and exports.unlocked == []
 
