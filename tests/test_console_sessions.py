@@ -4,12 +4,10 @@ disconnect, capped; and one shared session with --shared."""
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import threading
 import time
 
 import pytest
-import websockets
 from console_testing import (
     blow_up,
     connect,
@@ -90,13 +88,6 @@ def test_the_cap_is_enforced_and_a_freed_slot_goes_to_the_one_waiting_longest() 
     asyncio.run(scenario())
 
 
-async def close_code_within(client, seconds: float) -> int | None:
-    """The code the server closed `client` with within `seconds` (None: still open)."""
-    with contextlib.suppress(websockets.ConnectionClosed):
-        await client.receive_for(seconds)
-    return client.ws.close_code
-
-
 def test_a_tab_beyond_the_waiting_line_is_told_then_disconnected() -> None:
     async def scenario() -> None:
         with console_server(max_sessions=1, max_waiting=1) as server:
@@ -108,7 +99,7 @@ def test_a_tab_beyond_the_waiting_line_is_told_then_disconnected() -> None:
             assert await c.wait_for(lambda cl: _full_message(cl, "Reload this page later"), 30)
             assert len(server.waiting()) == 1  # b only
             assert server.turned_away == 1 and server.clients_held() == 2
-            assert await close_code_within(c, TURNED_AWAY_CLOSE_S + 5) == TRY_AGAIN_LATER
+            assert await c.read_until_closed(TURNED_AWAY_CLOSE_S + 5) == TRY_AGAIN_LATER
             assert await poll(lambda: len(server.viser.get_clients()) == 2)  # a and b only
             await a.close()
             assert await b.wait_for(sees_the_auv_move, timeout=30)  # b, not c, got the slot
