@@ -143,4 +143,5 @@ def at_viser_default(camera: viser.CameraHandle) -> bool:
     loaded browser can apply it (with or without its look-at point) after the server aimed
     the camera; a followed camera would then keep that close-up. No operator lands exactly
     on it."""
-    return bool(np.allclose(np.abs(camera.position), 3.0))
+    # np.allclose's tolerance in floats: np.allclose took 25 us a viewer a scene frame
+    return all(abs(abs(float(c)) - 3.0) <= 3e-5 for c in camera.position)

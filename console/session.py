@@ -208,17 +208,18 @@ class Session:
         return outputs
 
     def _run(self, n: int) -> int:
-        for k in range(n):
-            if not self._step():
-                return k
+        with np.errstate(all="ignore"):  # a fault is found by fault_of, not by a warning
+            for k in range(n):
+                if not self._step():
+                    return k
         return n
 
     def _step(self) -> bool:
-        """One sim step; False once a fault stopped the session."""
+        """One sim step (inside np.errstate(all="ignore")); False once a fault stopped the
+        session."""
         k = self.state.k
         try:
-            with np.errstate(all="ignore"):
-                state, outputs = step(self.state, None, self.params)
+            state, outputs = step(self.state, None, self.params)
         except Exception as error:  # a failing step stops this session, never the server
             self._stop_on_fault(f"{type(error).__name__} in step: {error}")
             return False
