@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 from viser import _messages as viser_messages
+from viser.infra._messages import wire_field_names
 
 from console.assets import asset_bytes
 from console.logview import recent_rows
@@ -131,6 +132,37 @@ def _set_pose(handle, attr: str, value: np.ndarray, message_type) -> None:
         return
     current[:] = new
     impl.api._queue_scene_message(message_type(impl.name, new))
+
+
+POSE_MESSAGES = (
+    (viser_messages.SetPositionMessage, "position"),
+    (viser_messages.SetOrientationMessage, "wxyz"),
+)
+
+
+def serialize_poses_fast() -> bool:
+    """Give viser's two pose messages (two thirds of the messages a session sends, about
+    200 a second) a serializer of their own: viser's generic one walks each field through
+    its type hints (10 us a message against 1 us), on the event loop that every session of
+    the process shares. The same dict comes out (tests/test_console_scene.py). Left as
+    viser's, and False, if the messages' wire fields are not the ones written here."""
+    if any(wire_field_names(m) != ("name", field, "owner") for m, field in POSE_MESSAGES):
+        return False
+    for message_type, field in POSE_MESSAGES:
+        message_type.as_serializable_dict = _pose_serializer(message_type.__name__, field)
+    return True
+
+
+def _pose_serializer(type_name: str, field: str) -> Callable[..., dict]:
+    def as_serializable_dict(message, binary_buffers: list | None = None) -> dict:
+        return {
+            "name": message.name,
+            field: tuple([float(v) for v in getattr(message, field)]),
+            "owner": message.owner,
+            "type": type_name,
+        }
+
+    return as_serializable_dict
 
 
 def assign(handle: viser.SceneNodeHandle | viser.GuiUplotHandle, name: str, value) -> None:

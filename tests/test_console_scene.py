@@ -3,6 +3,7 @@ fallback shapes when a mesh file is missing."""
 
 from __future__ import annotations
 
+import msgspec.msgpack
 import numpy as np
 import pytest
 import viser
@@ -10,6 +11,7 @@ from console_testing import VirtualClock, offline_view
 from foxglove.messages import SceneEntity
 from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory
+from viser.infra._messages import Message as ViserMessage
 
 import console.scene as scene
 from console.camera import initial_camera
@@ -94,3 +96,29 @@ def test_the_cameras_frame_the_ellipses_longer_axis() -> None:
         return float(np.linalg.norm(position - look_at))
 
     assert distance(ellipse) == pytest.approx(distance(circle) + 2 * (8.0 - 4.0))
+
+
+def test_the_fast_pose_serializer_gives_viser_s_own_bytes() -> None:
+    """console.scene's serializer for the pose messages against viser's generic one (the
+    base class's), through msgpack: the same bytes for floats, numpy scalars, ints,
+    negative zero, infinities and NaN, and for an owner set."""
+    assert scene.serialize_poses_fast()
+    rng = np.random.default_rng(3)
+    for message_type, field in scene.POSE_MESSAGES:
+        assert message_type.as_serializable_dict is not ViserMessage.as_serializable_dict
+        n = 3 if field == "position" else 4
+        values = [
+            tuple(rng.normal(size=n).tolist()),
+            tuple(np.float32(v) for v in rng.normal(size=n)),
+            tuple(range(-1, n - 1)),
+            (-0.0, float("inf"), float("nan"), 1e308)[:n],
+        ]
+        for value in values:
+            for owner in (None, "client-3"):
+                message = message_type("/auv", value)
+                if owner is not None:
+                    message.owner = owner
+                generic = ViserMessage.as_serializable_dict(message, [])
+                assert msgspec.msgpack.encode(message.as_serializable_dict([])) == (
+                    msgspec.msgpack.encode(generic)
+                ), (field, value, owner)
