@@ -646,6 +646,16 @@ def shared_evaluator() -> Evaluator:
         return _EVALUATOR
 
 
+def stop_shared_evaluator() -> None:
+    """Stop the console's evaluator and its worker, if one was started. A console worker
+    process calls it before it returns: multiprocessing then joins the process's children
+    (the evaluation worker would never end) before the exit hooks that stop it run."""
+    with _EVALUATOR_LOCK:
+        evaluator = _EVALUATOR
+    if evaluator is not None:
+        evaluator.shutdown()
+
+
 def _stop_at_exit(evaluator: Evaluator) -> None:
     """Stop the worker before concurrent.futures joins it at interpreter exit (it would
     otherwise wait for a running batch to end)."""

@@ -9,6 +9,7 @@ learns their ports, and replaces a worker that dies; only that worker's sessions
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import enum
 import hmac
@@ -143,6 +144,7 @@ class WorkerSeat:
 
 def _worker_main(options, seat: WorkerSeat, pipe: Connection) -> None:
     """A worker process: serve on a loopback port, report it, run until the front goes."""
+    from console.evaluation import stop_shared_evaluator
     from console.server import ConsoleServer
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the front, which stops us
@@ -157,6 +159,7 @@ def _worker_main(options, seat: WorkerSeat, pipe: Connection) -> None:
         rtfs = [s.rtf for s in server.sessions().values() if math.isfinite(s.rtf)]
         seat.admission.rtf_min[seat.index] = min(rtfs, default=math.nan)
     server.stop()
+    stop_shared_evaluator()
     sys.exit(0)
 
 
@@ -188,17 +191,19 @@ class WorkerPool:
         self.admission = Admission.for_options(options, count)
         self.front_secret = secrets.token_urlsafe(24)
         self.workers: list[Worker] = [self._start(i, 0) for i in range(count)]
+        # Before multiprocessing's own exit handler, which would wait for the (non-daemonic)
+        # workers: they stop when told or when their pipe closes, and it holds the pipes.
+        atexit.register(self.stop)
         for worker in self.workers:
             worker.port = self._wait_ready(worker)
 
     def _start(self, index: int, generation: int) -> Worker:
         ours, theirs = MP.Pipe()
         seat = WorkerSeat(self.admission, index, self.front_secret)
-        process = MP.Process(
-            target=_worker_main,
+        process = MP.Process(  # not daemonic: Python refuses a daemonic process children,
+            target=_worker_main,  # and a worker starts the Tuning tab's evaluation process
             args=(self.options, seat, theirs),
             name=f"auv-console-worker-{index}",
-            daemon=True,
         )
         process.start()
         theirs.close()

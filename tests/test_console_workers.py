@@ -70,9 +70,7 @@ class Console:
             return json.loads(r.read())
 
     def worker_pids(self) -> list[int]:
-        tasks = Path(f"/proc/{self.process.pid}/task")
-        children = " ".join((t / "children").read_text() for t in tasks.iterdir()).split()
-        return [int(pid) for pid in children if b"spawn_main" in _cmdline(pid)]
+        return [int(pid) for pid in _children(self.process.pid) if b"spawn_main" in _cmdline(pid)]
 
     def stop(self) -> None:
         self.process.send_signal(signal.SIGTERM)
@@ -206,6 +204,52 @@ def test_a_dead_worker_loses_only_its_tabs_and_is_replaced(console: Console) -> 
             await client.close()
 
     asyncio.run(scenario())
+
+
+def test_the_tuning_tabs_evaluation_runs_in_a_worker_which_then_stops_with_it() -> None:
+    """A worker starts the evaluation's own process (a daemonic worker may not: Python's
+    multiprocessing refuses it children, which broke Evaluate under --workers), and stops
+    it when the console stops (multiprocessing waited for it for ever: the front killed the
+    worker after 10 s and the evaluation process and its forkserver lived on)."""
+    console = Console("--workers", "1", "--token", TOKEN)
+
+    def says(fragment: str):
+        return lambda c: any(fragment in str(e.props.get("content", "")) for e in c.gui.values())
+
+    async def scenario() -> None:
+        client = await join(console)
+        assert await client.wait_for(lambda c: _has_label(c, "Evaluate over 50 seeds"), 60)
+        evaluate = client.gui_uuid("Evaluate over 50 seeds")
+        await client.send_gui_value(client.gui_uuid("Seeds"), 5)
+        await client.send_gui_value(client.gui_uuid("Duration [s]"), 10.0)
+        assert await client.wait_for(
+            lambda c: c.gui[evaluate].props.get("label") == "Evaluate over 5 seeds", 30
+        )
+        await client.send_gui_value(evaluate, True)
+        assert await client.wait_for(says("Done"), 120), [
+            e.props.get("content") for e in client.gui.values() if e.type == "GuiHtmlMessage"
+        ][-6:]
+        await client.close()
+
+    try:
+        (worker,) = console.worker_pids()
+        asyncio.run(scenario())
+        evaluation = [p for p in _children(worker) if b"forkserver" in _cmdline(p)]
+        assert evaluation, "no evaluation process under the worker"
+    finally:
+        began = time.monotonic()
+        console.stop()
+    assert time.monotonic() - began < 8.0  # the front gives a worker 10 s, then kills it
+    assert wait_until(lambda: not any(Path(f"/proc/{p}").exists() for p in evaluation), 5)
+
+
+def _children(pid: int) -> list[str]:
+    tasks = Path(f"/proc/{pid}/task")
+    return " ".join((t / "children").read_text() for t in tasks.iterdir()).split()
+
+
+def _has_label(client, label: str) -> bool:
+    return any(e.label == label for e in client.gui.values())
 
 
 PRESENTER = "presenter-token-9"
