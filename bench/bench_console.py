@@ -15,7 +15,8 @@ concurrent sessions N, after a warm-up, over `--measure` seconds:
 - action latency: each client moves the r_safe slider once a second and times until the
   redrawn path around the diver arrives (what a browser shows after the move);
 - server CPU: CPU seconds per wall second over the front and every worker (1.0 = one
-  core), and per session (above the idle server); memory (resident, MB, summed).
+  core), of which the front's (column "front": relaying every frame), and per session
+  (above the idle server); memory (resident, MB, summed).
 
 N "holds" when every session keeps a real-time factor >= 0.99, every client gets >= 25
 scene updates per second and the p95 action -> scene latency is under 100 ms. Bounded:
@@ -116,9 +117,9 @@ def run_load(server, n: int, measure_s: float) -> dict:
     child = console_servers.clients_ready(__file__, url, str(n), str(WARMUP_S), str(measure_s))
     time.sleep(WARMUP_S)
     spread = server.per_worker()
-    wall0, (cpu0, sim0) = time.monotonic(), server.snapshot()
+    wall0, (cpu0, sim0), front0 = time.monotonic(), server.snapshot(), server.front_cpu_s()
     time.sleep(measure_s)
-    wall1, (cpu1, sim1) = time.monotonic(), server.snapshot()
+    wall1, (cpu1, sim1), front1 = time.monotonic(), server.snapshot(), server.front_cpu_s()
     rss = server.rss_mb()
     rtf = [(sim1[sid] - sim0[sid]) / (wall1 - wall0) for sid in sim0 if sid in sim1]
     clients = json.loads(child.stdout.read().strip().splitlines()[-1])
@@ -127,6 +128,7 @@ def run_load(server, n: int, measure_s: float) -> dict:
     return {
         "n": n,
         "cpu": (cpu1 - cpu0) / (wall1 - wall0),
+        "front_cpu": (front1 - front0) / (wall1 - wall0),
         "rtf": rtf,
         "scene_hz": clients["scene_hz"],
         "latency_s": clients["latency_s"],
@@ -161,9 +163,9 @@ def holds(row: dict) -> bool:
 def print_table(rows: list[dict], idle: float, idle_rss: float) -> None:
     print(f"\nidle server: CPU {100 * idle:.1f} % of one core, memory {idle_rss:.0f} MB")
     header = (
-        f"{'sessions':>8} {'CPU %core':>9} {'CPU/session':>11} {'RTF min':>8} {'RTF med':>8} "
-        f"{'scene Hz min':>12} {'scene Hz med':>12} {'p50 ms':>7} {'p95 ms':>7} {'MB':>5} "
-        f"{'holds':>6}"
+        f"{'sessions':>8} {'CPU %core':>9} {'front':>6} {'CPU/session':>11} {'RTF min':>8} "
+        f"{'RTF med':>8} {'scene Hz min':>12} {'scene Hz med':>12} {'p50 ms':>7} {'p95 ms':>7} "
+        f"{'MB':>5} {'holds':>6}"
     )
     print(header)
     print("-" * len(header))
@@ -171,7 +173,8 @@ def print_table(rows: list[dict], idle: float, idle_rss: float) -> None:
         lat = np.array(r["latency_s"]) * 1000 if r["latency_s"] else np.array([np.nan])
         per_session = 100 * (r["cpu"] - idle) / r["n"]
         print(
-            f"{r['n']:>8} {100 * r['cpu']:>9.1f} {per_session:>10.2f}% "
+            f"{r['n']:>8} {100 * r['cpu']:>9.1f} {100 * r['front_cpu']:>6.1f} "
+            f"{per_session:>10.2f}% "
             f"{min(r['rtf']):>8.3f} {np.median(r['rtf']):>8.3f} "
             f"{min(r['scene_hz']):>12.1f} {np.median(r['scene_hz']):>12.1f} "
             f"{np.percentile(lat, 50):>7.0f} {np.percentile(lat, 95):>7.0f} "

@@ -66,6 +66,10 @@ class InProcess:
         """(CPU seconds so far, sim time of every session)."""
         return time.process_time(), {sid: s.state.t for sid, s in self.server.sessions().items()}
 
+    def front_cpu_s(self) -> float:
+        """No front: 0."""
+        return 0.0
+
     def rss_mb(self) -> float:
         return rss_mb()
 
@@ -106,6 +110,11 @@ class Workers:
         stats = self.pool.stats()
         cpu = time.process_time() + sum(w["cpu_s"] for w in stats)
         return cpu, {(i, sid): t for i, w in enumerate(stats) for sid, t in w["sim_t"].items()}
+
+    def front_cpu_s(self) -> float:
+        """CPU seconds so far of this process: the front (the benchmark's own main thread
+        mostly sleeps)."""
+        return time.process_time()
 
     def rss_mb(self) -> float:
         return rss_mb() + sum(rss_mb(w.process.pid) for w in self.pool.workers)
