@@ -11,8 +11,9 @@ reference machine), so splitting a job into chunks would multiply its cost.
 
 Process and threads:
 
-- One worker process for the whole console (`ProcessPoolExecutor(max_workers=1)`,
-  forkserver, started by the first evaluation, every thread niced by `WORKER_NICE`), so an
+- One worker process per server process (`ProcessPoolExecutor(max_workers=1)`,
+  forkserver, started by the first evaluation, every thread niced by `WORKER_NICE`; under
+  `auv-console --workers N` each console worker has its own), so an
   evaluation never runs in the server's process or on its scheduler thread, and the
   real-time sessions keep their core.
 - A dispatcher thread hands the worker one job at a time from a first-in first-out line
@@ -43,7 +44,6 @@ import contextlib
 import io
 import itertools
 import math
-import multiprocessing
 import os
 import signal
 import threading
@@ -57,6 +57,7 @@ from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any
 
+from console.apart import forkserver
 from sim.params import GuidanceParams, SimParams
 from sim.sweep_report import BAND_M, range_errors
 
@@ -73,8 +74,6 @@ WORKER_DIED = (
     "the console keeps running: press Evaluate to try again"
 )
 MAX_BATCH_ROWS = 1_000_000  # logged rows one batch holds (about 210 MB in the worker)
-# Imported once by the forkserver (not niced), so a fresh worker starts ready.
-WORKER_PRELOAD = ["console.evaluation", "sim.batch", "sim.sweep_report", "matplotlib.pyplot"]
 
 # Colours of the figure (the console's dark theme): the session's gains and the defaults.
 CANDIDATE_COLOR = "#2bb3c0"
@@ -447,7 +446,7 @@ class Evaluator:
         self._waiting: deque[Job] = deque()
         self._running: Job | None = None
         self._pool: ProcessPoolExecutor | None = None
-        self._context = multiprocessing.get_context("forkserver")
+        self._context = forkserver()  # its preload, imported once (not niced)
         self._shared = self._context.Array("d", [0.0, 0.0, -1.0], lock=False)
         self._thread: threading.Thread | None = None
         self._closed = False
@@ -570,11 +569,8 @@ class Evaluator:
 
     def _pool_now(self) -> ProcessPoolExecutor:
         if self._pool is None:
-            context = self._context
-            with contextlib.suppress(ValueError, RuntimeError):
-                context.set_forkserver_preload(WORKER_PRELOAD)
             self._pool = ProcessPoolExecutor(
-                1, context, initializer=_init_worker, initargs=(self._shared, self.nice)
+                1, self._context, initializer=_init_worker, initargs=(self._shared, self.nice)
             )
             self.workers_started += 1
         return self._pool

@@ -3,6 +3,7 @@ running), playing, stepping, jumping to events, back to live, and opening record
 
 import io
 import math
+import os
 import re
 
 import numpy as np
@@ -12,7 +13,9 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 from viser import UploadedFile
 
+from console import apart
 from console.alarms import Alarm
+from console.apart import run_apart
 from console.inbound import upload_cap
 from console.session import ChangeParams, Event
 from console.status import alarms_at
@@ -296,3 +299,15 @@ def test_a_replayed_moment_is_drawn_with_the_settings_it_was_run_with() -> None:
         clock.run(view, 0.05)
         assert len(session.param_history) == kept + 1
         assert session.param_history[-1][1].gains.k_p == 0.33
+
+
+def test_a_recording_is_read_in_a_child_process_at_lower_priority() -> None:
+    """console.apart: the job runs in another process (a parse there does not hold the
+    server's interpreter), niced; its result and its exception come back; a child that
+    dies is a ChildLostError, not a hang."""
+    assert run_apart(os.getpid) != os.getpid()
+    assert run_apart(os.nice, 0) == min(os.nice(0) + apart.NICE, 19)
+    with pytest.raises(ValueError, match="invalid literal"):
+        run_apart(int, "x")
+    with pytest.raises(apart.ChildLostError, match="stopped"):
+        run_apart(os._exit, 3)

@@ -17,6 +17,7 @@ import threading
 import viser
 from viser import UploadedFile
 
+from console.apart import ChildLostError, run_apart
 from console.inbound import MAX_UPLOAD_BYTES, accept_uploads
 from console.session import Session
 from console.tabs import Tab, TabContext
@@ -25,8 +26,8 @@ from sim.playback import RecordingError, read_recording
 from sim.recording import RunRecord
 
 log = logging.getLogger(__name__)
-# One recording parsed at a time in this process: the parse holds the GIL for seconds, and
-# every upload held at once would be a copy of up to RECORDING_MAX_BYTES.
+# One recording parsed at a time in this process: every upload held at once is a copy of
+# up to RECORDING_MAX_BYTES, and each parse a child process of up to about twice that.
 _OPENING = threading.Lock()
 
 RECORDING_MAX_BYTES = MAX_UPLOAD_BYTES  # the upload gate's most: over an hour of run.mcap
@@ -152,10 +153,12 @@ class ReplayTab(Tab):
             return f"{shown}: no file content arrived"
         if not _OPENING.acquire(blocking=False):
             return f"{shown}: another recording is being opened on this server; try again soon"
-        try:
-            return read_recording(content, name, self.controls.params())
+        try:  # in a child process: the parse holds an interpreter for seconds
+            return run_apart(read_recording, content, name, self.controls.params())
         except RecordingError as error:
             return html.escape(str(error))
+        except ChildLostError as error:
+            return f"{shown}: {error}"
         except Exception as error:  # a decoder's own error class: the tab still says why
             log.warning("Open recording %.80r: %s", name, type(error).__name__)
             return f"{shown} could not be read ({type(error).__name__})"
