@@ -35,7 +35,13 @@ class ChildLostError(RuntimeError):
 
 
 def forkserver() -> multiprocessing.context.BaseContext:
-    """multiprocessing's forkserver context, preloading FORKSERVER_PRELOAD when it starts."""
+    """multiprocessing's forkserver context, preloading FORKSERVER_PRELOAD when it starts.
+
+    The forkserver is a `python -c` started in this process's folder, and Python 3.11's
+    forkserver ignores the sys.path multiprocessing hands it: a `sim/` or `console/` in the
+    folder the console was started from was preloaded instead of the console's own, and
+    every evaluation and recording read failed. PYTHONSAFEPATH keeps that folder out."""
+    os.environ.setdefault("PYTHONSAFEPATH", "1")
     context = multiprocessing.get_context("forkserver")
     with contextlib.suppress(ValueError, RuntimeError):
         context.set_forkserver_preload(FORKSERVER_PRELOAD)

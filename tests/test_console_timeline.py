@@ -5,6 +5,8 @@ import io
 import math
 import os
 import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -311,3 +313,32 @@ def test_a_recording_is_read_in_a_child_process_at_lower_priority() -> None:
         run_apart(int, "x")
     with pytest.raises(apart.ChildLostError, match="stopped"):
         run_apart(os._exit, 3)
+
+
+SHADOWED_READ = """
+from console.apart import run_apart
+from sim.config import preset
+from sim.playback import RecordingError, read_recording
+
+if __name__ == "__main__":
+    try:
+        run_apart(read_recording, b"hello", "notes.txt", preset("paper").params)
+    except RecordingError as error:
+        print(error)
+"""
+
+
+def test_a_sim_folder_where_the_console_starts_does_not_shadow_the_child(tmp_path) -> None:
+    """The forkserver preloads from the folder the console started in (Python 3.11 drops
+    the sys.path it is handed): a `sim/` there made every read and evaluation fail."""
+    shadow = tmp_path / "project"
+    (shadow / "sim").mkdir(parents=True)
+    (shadow / "sim" / "__init__.py").write_text("")
+    (shadow / "sim" / "params.py").write_text("X = 1\n")
+    script = tmp_path / "read.py"
+    script.write_text(SHADOWED_READ)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONSAFEPATH"}
+    done = subprocess.run(
+        [sys.executable, str(script)], cwd=shadow, env=env, capture_output=True, text=True
+    )
+    assert "neither an MCAP recording" in done.stdout, done.stderr[-2000:]
