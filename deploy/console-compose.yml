@@ -21,7 +21,7 @@ services:
       context: ..
       dockerfile: Dockerfile
     command: ["auv-console", "--host", "0.0.0.0", "--port", "8080", "--workers", "1",
-              "--max-sessions", "16"]
+              "--max-sessions", "8"]
     environment:
       AUV_CONSOLE_TOKEN: ${AUV_CONSOLE_TOKEN:?set AUV_CONSOLE_TOKEN (see the top of this file)}
     deploy:

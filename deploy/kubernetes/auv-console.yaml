@@ -5,8 +5,8 @@
 #   kubectl apply -f deploy/kubernetes/auv-console.yaml
 #   # participants open https://console.example.org/?token=THE-TOKEN
 #
-# One replica = one core = --max-sessions 16 (docs/workshop.md, "Capacity"); set
-# `replicas` to ceil(participants / 16) (40 -> 3, 100 -> 7, 400 -> 25) and push the
+# One replica = one core = --max-sessions 8 (docs/workshop.md, "Capacity"); set
+# `replicas` to ceil(participants / 8) (40 -> 5, 100 -> 13, 400 -> 50) and push the
 # image built from the repository's Dockerfile to your registry first.
 apiVersion: apps/v1
 kind: Deployment
@@ -29,7 +29,7 @@ spec:
         - name: console
           image: auv-console:latest  # your registry's copy of the image
           args: ["auv-console", "--host", "0.0.0.0", "--port", "8080", "--workers", "1",
-                 "--max-sessions", "16"]
+                 "--max-sessions", "8"]
           env:
             - name: AUV_CONSOLE_TOKEN
               valueFrom:
