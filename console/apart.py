@@ -56,7 +56,7 @@ def run_apart(job: Callable[..., T], *args: object) -> T:
             return pool.submit(job, *args).result()
         except BrokenProcessPool:
             raise ChildLostError(
-                "the process reading it stopped (it may have run out of memory)"
+                "its process stopped before it answered (it may have run out of memory)"
             ) from None
 
 
