@@ -369,8 +369,8 @@ def describe(command: cmd.Command, state: SimState) -> tuple[str, str, str]:
 
 
 def _shown(value: Any) -> str:
-    if isinstance(value, float):
-        return f"{value:.3g}"
+    if isinstance(value, float):  # to the micrometre: a speed of 3e-17 m/s from cos(90°) is 0
+        return f"{round(value, 6) + 0.0:.3g}"
     if isinstance(value, tuple | list):
         return "(" + ", ".join(_shown(v) for v in value) + ")"
     return str(getattr(value, "value", value))

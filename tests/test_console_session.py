@@ -3,6 +3,7 @@ fault containment, snapshots."""
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -261,3 +262,13 @@ def test_coalesced_resets_keep_the_scenario_asked_for(session: Session) -> None:
     session.advance(0.0)
     assert session.scenario.name == "strong_current"
     assert session.params.current.v_n == (0.0, 0.35, 0.0)
+
+
+def test_an_event_shows_the_numbers_an_operator_gave_not_float_noise(session: Session) -> None:
+    """A swim straight east from the sliders is (0.5 cos 90°, 0.5 sin 90°, 0): its event
+    read "(3.06e-17, 0.5, 0) m/s"."""
+    east = (0.5 * math.cos(math.pi / 2), 0.5, -0.0)
+    kind, text, _ = session_module.describe(cmd.SetDiverVelocity(east), session.state)
+    assert (kind, text) == ("change", "diver swims at (0, 0.5, 0) m/s")
+    _, moved, _ = session_module.describe(cmd.MoveDiver((12.25, -3.0, 8.0)), session.state)
+    assert moved == "diver moved to (12.2, -3, 8) m"
