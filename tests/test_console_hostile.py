@@ -14,7 +14,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-import viser._messages as vm
 from console_testing import connect, console_server, only_session, poll, wait_for_label
 from viser import _messages as viser_messages
 
@@ -285,7 +284,7 @@ def test_uploads_in_flight_over_all_clients_are_bounded(monkeypatch) -> None:
     def start(client_id: int, transfer: str) -> None:
         message = upload_messages("button", transfer, b"", declared=MAX_UPLOAD_BYTES)[0]
         del message["type"]
-        uploads.start(client_id, vm.FileTransferStartUpload(**message))
+        uploads.start(client_id, viser_messages.FileTransferStartUpload(**message))
 
     start(1, "a")
     start(2, "b")
