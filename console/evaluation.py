@@ -366,7 +366,7 @@ def render_figure(
             x = np.concatenate(([0.0], ok, [top]))
             y = np.concatenate(([0.0], np.arange(1, ok.size + 1) / n, [ok.size / n]))
             never = n - ok.size
-            shown = f"{label}" + (f" ({never} never conv.)" if never else "")
+            shown = f"{label}" + (f" ({never} not converged)" if never else "")
             ax1.step(x, y, where="post", color=color, lw=1.8, ls=ls, label=shown)
         ax1.axvspan(BAND_M, top, color="#ff4d4f", alpha=0.08, lw=0)
         ax1.axvline(BAND_M, color="#ff4d4f", lw=1.0, ls=":")
@@ -388,7 +388,7 @@ def render_figure(
         ax2.scatter(dx[~capped], cx[~capped], s=14, color=CANDIDATE_COLOR, alpha=0.85, lw=0)
         if capped.any():
             ax2.scatter(dx[capped], cx[capped], s=22, marker="x", color="#ff4d4f", lw=1.0,
-                        label="never converged (at the edge)")  # fmt: skip
+                        label="not converged (at the edge)")  # fmt: skip
             ax2.legend(loc="upper left", frameon=False)
         ax2.set_xlim(0, cap * 1.02)
         ax2.set_ylim(0, cap * 1.02)

@@ -331,9 +331,10 @@ def _num(x: object) -> str:
     return str(getattr(x, "value", x))
 
 
-def _fmt(v: float, scale: float = 1.0, digits: int = 2) -> str:
+def _fmt(v: float, scale: float = 1.0, digits: int = 2, beyond: str = "not conv.") -> str:
+    """A statistic; `beyond` for +inf (a share of the seeds had not converged by the end)."""
     if math.isinf(v):
-        return "never"
+        return beyond
     if math.isnan(v):
         return "—"
     return f"{v * scale:.{digits}f}"
@@ -346,20 +347,23 @@ _WARN, _RED, _OK = "#ffb000", "#ff4d4f", "#2fbf71"
 _CELL = "text-align:right;white-space:nowrap;vertical-align:top;"
 
 
-def _rows(c: dict[str, float], d: dict[str, float], better: int, worse: int, n: int) -> list:
-    """(label, candidate, defaults, which is better: 'c', 'd' or '') rows of the table."""
+def _rows(
+    c: dict[str, float], d: dict[str, float], better: int, worse: int, n: int, duration: float
+) -> list:
+    """(label, candidate, defaults, which is better: 'c', 'd' or '') rows of the table of
+    runs of `duration` s."""
 
-    def pair(key: str, scale: float = 1.0, digits: int = 2, higher_better: bool = False):
+    def pair(key: str, scale=1.0, digits=2, higher_better=False, beyond="not conv."):
         a, b = c.get(key, math.nan), d.get(key, math.nan)
         best = ""
         if not (math.isnan(a) or math.isnan(b)) and a != b:
             best = "c" if (a > b) == higher_better else "d"
-        return _fmt(a, scale, digits), _fmt(b, scale, digits), best
+        return _fmt(a, scale, digits, beyond), _fmt(b, scale, digits, beyond), best
 
-    def section(title: str, name: str, stats: tuple[str, ...], scale=1.0, digits=2) -> None:
+    def section(title: str, name: str, stats: tuple[str, ...], scale=1.0, digits=2, **kw):
         rows.append((f"<b>{title}</b>", "", "", ""))
         for stat in stats:
-            rows.append((f"&nbsp;&nbsp;{stat}", *pair(f"{name}_{stat}", scale, digits)))
+            rows.append((f"&nbsp;&nbsp;{stat}", *pair(f"{name}_{stat}", scale, digits, **kw)))
 
     rows: list = []
     section("Range max error after convergence [m]", "range_max_abs_error_m",
@@ -367,18 +371,19 @@ def _rows(c: dict[str, float], d: dict[str, float], better: int, worse: int, n: 
     within = pair("within_0.5m_fraction", 100.0, 0, higher_better=True)
     rows.append(("<b>Within r_safe ± 0.5 m</b> [% of seeds]", *within))
     section("RMS range error [m]", "range_rmse_m", ("median", "p95"))
-    section("Convergence time [s]", "convergence_time_s", ("median", "p95"), 1.0, 1)
+    section("Convergence time [s]", "convergence_time_s", ("median", "p95"), 1.0, 1,
+            beyond=f"&gt; {duration:g}")  # fmt: skip (HTML: "> 20")
     section("Saturated steps [%]", "thruster_saturation_fraction", ("median", "p95"), 100.0, 1)
     verdict = "c" if better > worse else "d" if worse > better else ""
     rows.append(
         ("<b>Lower max error</b> (same seed)", f"{better} / {n}", f"{worse} / {n}", verdict)
     )
 
-    def never(stats: dict[str, float]) -> str:
+    def unconverged(stats: dict[str, float]) -> str:
         converged = round(stats.get("converged_fraction", 0.0) * n)
         return str(n - converged - round(stats.get("errors", 0.0)))
 
-    rows.append(("<b>Never converged</b>", never(c), never(d), ""))
+    rows.append((f"<b>Not converged in {duration:g} s</b>", unconverged(c), unconverged(d), ""))
     rows.append(("<b>Faulted</b>", f"{c['errors']:.0f}", f"{d['errors']:.0f}", ""))
     return rows
 
@@ -391,7 +396,7 @@ def render_outcome(request: EvalRequest, outcome: Outcome, stale: bool) -> tuple
     seeds = f"seeds {request.seeds[0]}–{request.seeds[-1]}" if n > 1 else f"seed {request.seeds[0]}"
     cells = []
     for label, a, b, best in _rows(outcome.candidate_stats, outcome.defaults_stats,
-                                   outcome.better, outcome.worse, n):  # fmt: skip
+                                   outcome.better, outcome.worse, n, request.duration):  # fmt: skip
         style_a = "font-weight:700;color:#fff" if best == "c" else ""
         style_b = "font-weight:700;color:#fff" if best == "d" else ""
         cells.append(

@@ -177,6 +177,8 @@ def test_the_tuning_tab_evaluates_shows_and_marks_stale(view: SessionView) -> No
     table, figure = panel.table.content, panel.figure.content
     for text in ("session", "defaults", "median", "Within r_safe ± 0.5 m", "k_p 0.35 (0.25)"):
         assert text in table, text
+    # 20 s is too short to converge: said as such, not as "never"
+    assert "Not converged in 20 s" in table and "&gt; 20" in table and "never" not in table
     assert "data:image/png;base64," in figure
     assert "Done" in panel.status.content and not panel.progress.visible
     assert "ignored" not in panel.status.content  # the notice went with the job
