@@ -30,10 +30,8 @@ def html_text(record: RunRecord) -> str:
     with contextlib.redirect_stdout(io.StringIO()):  # viser's banner: this server is private
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
-        # The client's own environment map does not load from file:// and washes every
-        # colour out: light the page with viser's default lights only.
-        server.scene.configure_environment_map(None, environment_intensity=0.0)
-        server.scene.configure_default_lights(True)
+        # SceneView lights it with viser's default lights only (no environment map, which
+        # would not load from file:// and would wash every colour out).
         scene = SceneView(server.scene, lambda _: None, record.params)
         scene.show_handles(False)
         position, look_at = initial_camera(Scenario(record.scenario_name, "", record.params))

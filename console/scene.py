@@ -262,6 +262,11 @@ class SceneView:
 
     def _add_environment(self) -> None:
         s, size = self.scene, 2 * AREA_HALF_WIDTH_M
+        # Viser's default lights without shadows and no environment map: in the water's fog
+        # they look the same, and a browser without a GPU (software WebGL) draws about twice
+        # the frames (bench/bench_client_fps.py), so it keeps up with the scene and controls.
+        s.configure_environment_map(None, environment_intensity=0.0)
+        s.configure_default_lights(True, cast_shadow=False)
         s.configure_fog(35.0, 150.0, color=WATER_COLOR)
         s.set_background_image(water_gradient(), format="png")
         s.add_grid(
@@ -276,7 +281,7 @@ class SceneView:
             section_color=(52, 92, 104),
             plane_color=(24, 44, 50),
             plane_opacity=0.9,
-            shadow_opacity=0.3,
+            shadow_opacity=0.0,  # no shadows are cast (above)
         )
         s.add_frame("/ned", axes_length=2.0, axes_radius=0.06, origin_radius=0.12)
         self._label("/ned", "N-E-D origin", (0.0, 0.6, -0.8))

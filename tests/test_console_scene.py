@@ -122,3 +122,23 @@ def test_the_fast_pose_serializer_gives_viser_s_own_bytes() -> None:
                 assert msgspec.msgpack.encode(message.as_serializable_dict([])) == (
                     msgspec.msgpack.encode(generic)
                 ), (field, value, owner)
+
+
+def test_the_scene_is_lit_without_shadows_or_an_environment_map() -> None:
+    """Software WebGL (a laptop without a GPU) draws about twice the frames without them
+    (bench/bench_client_fps.py); a regression would halve a GPU-less tab's frame rate."""
+    from viser import _messages
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    sent: list = []
+    try:
+        interface = server.scene._websock_interface
+        queue = interface.queue_message
+        interface.queue_message = lambda message: (sent.append(message), queue(message))
+        scene.SceneView(server.scene, lambda _: None, preset("paper").params)
+    finally:
+        server.stop()
+    lights = [m for m in sent if isinstance(m, _messages.EnableLightsMessage)]
+    maps = [m for m in sent if isinstance(m, _messages.EnvironmentMapMessage)]
+    assert [(m.enabled, m.cast_shadow) for m in lights] == [(True, False)]
+    assert [(m.hdri_data, m.environment_intensity) for m in maps] == [(None, 0.0)]
