@@ -1,7 +1,7 @@
 """Live telemetry plots (uPlot): strip charts of the last PLOT_WINDOW_S of sim time.
 
-The x axis is time relative to now, on a fixed range, so the charts scroll and the
-viewer never has to guess an x range. A restart shows its own t = 0 at once (the state
+The x axis is the age of the data, 60 s ago on the left to now on the right, always the
+whole window (`windowed`), so the charts scroll and the viewer never has to guess an x range. A restart shows its own t = 0 at once (the state
 the session previews, while paused too), never the old run's curves or zeros.
 
 Each plot is one `PlotSpec`: log columns in, named series out, and the position modes and
@@ -154,6 +154,31 @@ PLOTS: tuple[PlotSpec, ...] = (
 )
 
 
+def windowed(
+    t: np.ndarray, now: float, ys: tuple[np.ndarray, ...], nudge: bool
+) -> tuple[np.ndarray, ...]:
+    """The data a plot is sent, newest first: the age of each row (now - t, s; the x scale
+    runs right to left, so now is at the right) and its values, then a point with no values
+    at the window's far edge, PLOT_WINDOW_S, moved by 1e-12 s on every other update.
+
+    viser 1.1.1 mounts a uPlot at width 0; if a data update lands in the same browser frame
+    as its first resize, uPlot 1.6.32's redraw() drops the axis layout that setSize()
+    queued, and the axes come back only when a scale changes (the range plot's y range holds
+    for a minute). viser sets an auto x scale to the data's span on each update: the moving
+    edge makes every update lay the axes out again. A value-less point is a NaN, which uPlot
+    skips in its y range only after the first point: hence newest first and the edge last.
+    """
+    edge = PLOT_WINDOW_S + (1e-12 if nudge else 0.0)
+    ages = np.append((now - t)[::-1], edge)
+    return (ages, *(np.append(y[::-1], np.nan) for y in ys))
+
+
+def plotted(handle: viser.GuiUplotHandle) -> tuple[np.ndarray, ...]:
+    """What a plot shows, oldest first: (t - now, values...) without the window's edge."""
+    ages, *ys = (column[:-1][::-1] for column in handle.data)
+    return (-ages, *ys)
+
+
 COLUMNS = ("t", "position_mode", *sorted({name for spec in PLOTS for name in spec.columns}))
 _MODE_CODES = {mode: float(POSITION_MODES.index(mode)) for mode in PositionMode}
 
@@ -171,7 +196,7 @@ def _axis(space_px: int, size_px: int | None = None) -> uplot.Axis:
 
 def _options(spec: PlotSpec) -> dict:
     series = (
-        uplot.Series(label="t − now [s]"),
+        uplot.Series(label="s ago"),
         *(
             uplot.Series(label=label, stroke=color, width=width)
             for label, color, width in spec.series
@@ -184,10 +209,10 @@ def _options(spec: PlotSpec) -> dict:
         "series": series,
         "bands": bands,
         "scales": {
-            "x": uplot.Scale(time=False, auto=False, range=(-PLOT_WINDOW_S, 0.0)),
+            "x": uplot.Scale(time=False, auto=True, dir=-1),  # ages; the edge in the data
             "y": uplot.Scale(auto=True),
         },
-        "axes": (_axis(40, 30), _axis(16, 44)),
+        "axes": (_axis(40, 30), _axis(16, 54)),  # y: room for "0.575" (γ − γ_d)
         "padding": (12, 24, 0, 0),  # viser's, with room for the top tick label
         "legend": uplot.Legend(live=False),  # names only: no "--" values without a cursor
         "title": spec.title,
@@ -210,12 +235,15 @@ class TelemetryPlots:
         a plot created without x data)."""
         self.handles: list[viser.GuiUplotHandle] = []
         self.notes: list[viser.GuiHtmlHandle] = []  # shown in a plot's place off its mode
+        self._nudge = False  # toggled on each update with new rows (windowed)
+        self._drawn_at = np.nan  # the last row's time at the last update
         first = _rows(_preview_row(session))
         mode = session.state.guidance.position_mode
         for spec in PLOTS:
             applies = spec.applies(mode, session.params)
             self.notes.append(gui.add_html(_note(spec.off_note), visible=not applies))
-            data = (first["t"] - first["t"][-1], *spec.values(first, session.params))
+            values = spec.values(first, session.params)
+            data = windowed(first["t"], first["t"][-1], values, nudge=False)
             handle = gui.add_uplot(data, aspect=2.4, **_options(spec))
             if not applies:
                 handle.visible = False
@@ -250,6 +278,8 @@ class TelemetryPlots:
     ) -> None:
         rows = _rows(table)
         now = rows["t"][-1] if len(table) else -np.inf
+        if now != self._drawn_at:  # paused: the same data, nothing sent
+            self._nudge, self._drawn_at = not self._nudge, now
         since = tracker_selected_at(param_changes, now)  # a tracker plot draws from there
         stretches: dict[frozenset[PositionMode], np.ndarray] = {}  # by the plots' modes
         for spec, handle, note in zip(PLOTS, self.handles, self.notes, strict=True):
@@ -263,7 +293,7 @@ class TelemetryPlots:
                 if spec.trackers != ALL_TRACKERS:
                     shown = shown[rows["t"][shown] > since]
                 part = {name: rows[name][shown] for name in ("t", *spec.columns)}
-                data = (part["t"] - now, *spec.values(part, params))
+                data = windowed(part["t"], now, spec.values(part, params), self._nudge)
                 assign(handle, "data", data)  # not sent if unchanged (e.g. paused)
 
 

@@ -187,7 +187,7 @@ def _same(old: object, new: object) -> bool:
             isinstance(old, np.ndarray)
             and isinstance(new, np.ndarray)
             and old.dtype == new.dtype
-            and np.array_equal(old, new)
+            and np.array_equal(old, new, equal_nan=old.dtype.kind in "fc")  # a gap is a gap
         )
     if isinstance(new, tuple) and new and isinstance(new[0], np.ndarray):
         return isinstance(old, tuple) and len(old) == len(new) and all(map(_same, old, new))

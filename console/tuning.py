@@ -371,8 +371,8 @@ def _rows(
     within = pair("within_0.5m_fraction", 100.0, 0, higher_better=True)
     rows.append(("<b>Within r_safe ± 0.5 m</b> [% of seeds]", *within))
     section("RMS range error [m]", "range_rmse_m", ("median", "p95"))
-    section("Convergence time [s]", "convergence_time_s", ("median", "p95"), 1.0, 1,
-            beyond=f"&gt; {duration:g}")  # fmt: skip (HTML: "> 20")
+    later = f"&gt; {duration:g}"  # converged after the run's end, if at all: "> 20"
+    section("Convergence time [s]", "convergence_time_s", ("median", "p95"), 1.0, 1, beyond=later)
     section("Saturated steps [%]", "thruster_saturation_fraction", ("median", "p95"), 100.0, 1)
     verdict = "c" if better > worse else "d" if worse > better else ""
     rows.append(

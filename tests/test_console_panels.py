@@ -25,7 +25,7 @@ import console.view as view_module
 from console.camera import CAMERAS, initial_camera
 from console.export import export
 from console.panels import PAUSED_OPTIONS, RUN_OPTIONS, SPEEDS
-from console.plots import PLOTS
+from console.plots import PLOT_WINDOW_S, PLOTS, plotted
 from console.scheduler import Scheduler
 from console.session import SessionCommand, Snapshot
 from console.tabs.mission import GESTURE_BUTTONS
@@ -338,7 +338,7 @@ def test_a_restart_shows_its_t0_in_the_plots_and_clears_the_event_log(
 ) -> None:
     start_range = view.session.outputs.range
     clock.run(view, 2.0)
-    ranges = view.plots.handles[0].data[1]
+    ranges = plotted(view.plots.handles[0])[1]
     assert len(ranges) > 10 and np.all(ranges > 0)
     view.panel.run_group.value = "Pause"
     clock.run(view, 0.1)
@@ -347,8 +347,10 @@ def test_a_restart_shows_its_t0_in_the_plots_and_clears_the_event_log(
     shown = [h for h in view.plots.handles if h.visible]
     assert len(shown) >= 5
     for handle in shown:  # the new run's t = 0, not the old curves nor zeros
-        np.testing.assert_allclose(handle.data[0], (-0.1, 0.0))
-    np.testing.assert_allclose(view.plots.handles[0].data[1], start_range)
+        np.testing.assert_allclose(plotted(handle)[0], (-0.1, 0.0))
+        assert handle.data[0][-1] == pytest.approx(PLOT_WINDOW_S)  # the window's edge,
+        assert all(np.isnan(y[-1]) for y in handle.data[1:])  # a point with no values
+    np.testing.assert_allclose(plotted(view.plots.handles[0])[1], start_range)
     assert [e.text for e in view.session.events] == ["reset: scenario paper"]
     assert "paused" not in view.panel.events.log.content
 
@@ -366,7 +368,7 @@ def test_in_r2_the_plots_show_the_distance_to_the_goal_and_say_what_does_not_app
     clock.run(view, 2.0)
     o = view.session.outputs
     site = np.array(view.session.params.guidance.site_n)
-    t, to_goal = plots.handles[goal].data
+    t, to_goal = plotted(plots.handles[goal])
     assert plots.handles[goal].visible and not plots.notes[goal].visible
     assert to_goal[-1] == pytest.approx(np.linalg.norm(o.eta[:3] - site), abs=0.5)
     assert t[0] > -2.0  # only since the gesture, not the R1 stretch before it

@@ -336,10 +336,13 @@ def test_ctrl_c_keeps_the_finished_runs_and_writes_their_summary(tmp_path):
     argv = [sys.executable, "-m", "sim.cli", "sweep", "--scenario", "paper", "--runs", "200",
             "--duration", "3", "--workers", "2", "--chunk", "2", "--out", str(out)]  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    # SIGINT as the default even if pytest ignores it (started with `&` from a script)
+
+    def default_sigint() -> None:  # even if pytest ignores it (started with `&` by a script)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
     proc = subprocess.Popen(argv, cwd=ROOT, env=env, start_new_session=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+                            preexec_fn=default_sigint)  # fmt: skip
     try:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:

@@ -123,7 +123,7 @@ def test_the_plots_show_the_imm_and_adaptive_figures_only_with_their_tracker() -
     tracker its R sigma estimate as logged, and hides the IMM's again."""
     from console_testing import VirtualClock, offline_view
 
-    from console.plots import PLOTS
+    from console.plots import PLOTS, plotted
     from console.timeline import Timeline
 
     by_title = {spec.title: i for i, spec in enumerate(PLOTS)}
@@ -140,25 +140,25 @@ def test_the_plots_show_the_imm_and_adaptive_figures_only_with_their_tracker() -
             assert f"only with the {name} tracker" in plots.notes[i].content
         kind.value = "imm"
         clock.run(view, 2.0)
-        t, mu = plots.handles[imm].data
+        t, mu = plotted(plots.handles[imm])
         assert plots.handles[imm].visible and not plots.notes[imm].visible
         assert -2.2 < t[0] < -1.5 and len(t) > 10  # since the selection, not the CV stretch
         assert np.all((mu >= 0.0) & (mu <= 1.0)) and np.ptp(mu) > 0.0
         assert not plots.handles[adaptive].visible
         kind.value = "adaptive"
         clock.run(view, 2.0)
-        t, r_hat = plots.handles[adaptive].data
+        t, r_hat = plotted(plots.handles[adaptive])
         assert plots.handles[adaptive].visible and not plots.handles[imm].visible
         log = view.session.log
         assert r_hat[-1] == pytest.approx(log.column("r_sigma")[log.n - 1])
         assert np.all(r_hat > 0.0) and plots.notes[imm].visible
-        start = view.session.state.t + plots.handles[adaptive].data[0][0]  # sim time
+        start = view.session.state.t + plotted(plots.handles[adaptive])[0][0]  # sim time
         view.timeline.request(lambda timeline: timeline.scrub(1.0))  # back in the CV stretch
         clock.run(view, 0.5)
         assert not plots.handles[adaptive].visible  # the CV filter ran then
         view.timeline.request(Timeline.back_to_live)
         clock.run(view, 0.5)
-        again = view.session.state.t + plots.handles[adaptive].data[0][0]
+        again = view.session.state.t + plotted(plots.handles[adaptive])[0][0]
         assert again == pytest.approx(start)  # the live plot still starts at the selection
 
 
