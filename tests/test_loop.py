@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from matplotlib.figure import Figure
+from parallel_runs import run_all
 
 from sim import commands as cmd
 from sim.config import ConfigError, preset, with_changes
@@ -260,9 +261,8 @@ def test_paper_scenario_reproduces_section_vi():
     convergence, heading to the site. The paper preset's filter predicts every T_s = dt and
     updates at the 1 s fixes; our max errors over seeds 0-4: 0.33 - 0.46 m (one prediction
     per fix gives 0.53 - 0.87 m; README, "Paper figures")."""
-    for seed in range(5):
-        params = with_changes(PAPER, {"seed": seed})
-        log = run(params)
+    site = PAPER.site
+    for log in run_all([with_changes(PAPER, {"seed": seed}) for seed in range(5)]):
         t, rng = log.column("t"), log.column("range")
         inside = np.abs(rng - 4.0) <= 0.25
         assert inside.any()
@@ -271,7 +271,7 @@ def test_paper_scenario_reproduces_section_vi():
         after = np.abs(rng[t >= converged] - 4.0)
         assert after.max() < 0.5  # the paper's bound
         assert np.sqrt(np.mean(after**2)) < 0.3
-        bearing = np.arctan2(params.site[1] - log.column("y"), params.site[0] - log.column("x"))
+        bearing = np.arctan2(site[1] - log.column("y"), site[0] - log.column("x"))
         heading_error = np.abs((log.column("psi") - bearing + np.pi) % (2 * np.pi) - np.pi)
         assert np.degrees(heading_error[t > 60].max()) < 5.0
 
@@ -281,9 +281,9 @@ def test_with_a_sharper_diver_fix_the_range_stays_within_the_papers_half_metre()
     good: the same scenario with the realistic USBL (about 0.1 m at 4 m) instead of the
     paper's 0.4 m i.i.d. fixes. Our figures: max 0.25 m, RMS 0.04 - 0.05 m."""
     base = preset("realistic_usbl").params
-    for seed in range(3):
-        params = with_changes(base, {"seed": seed})
-        figures = metrics(run(params), params)
+    params = [with_changes(base, {"seed": seed}) for seed in range(3)]
+    for p, log in zip(params, run_all(params), strict=True):
+        figures = metrics(log, p)
         assert figures["convergence_time_s"] < 45.0
         assert figures["range_max_abs_error_m"] < 0.5
         assert figures["range_rmse_m"] < 0.1

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from parallel_runs import run_all
 
 from console.tuning import USBL_SLIDERS
 from sim.batch import batch_metrics, run_batch, scalar_only
@@ -57,24 +58,24 @@ def test_the_console_starts_with_r_matched_to_the_sensor():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sigma", [0.5, 1.5, SIGMA_MAX])
-def test_the_trackers_keep_the_diver_over_the_whole_noise_range(sigma):
+def test_the_trackers_keep_the_diver_over_the_whole_noise_range():
     """Seeds 0-4, 40 s, the console's default preset (R matched to the sensor; the adaptive
-    tracker starts there) with each tracker: no re-acquisition, never 5 s (the contact-lost
-    alarm) without an accepted fix, and the estimate's RMS error after 10 s below the raw
-    fixes' (sigma sqrt(3)). Measured at 3 m: CV 2.2 - 3.2 m, IMM 2.1 - 2.9 m, adaptive
-    2.1 - 3.2 m against 5.2 m."""
-    raw = sigma * np.sqrt(3.0)
+    tracker starts there) with each tracker at sigma 0.5, 1.5 and 3 m: no
+    re-acquisition, never 5 s (the contact-lost alarm) without an accepted fix, and the
+    estimate's RMS error after 10 s below the raw fixes' (sigma sqrt(3)). Measured at 3 m:
+    CV 2.2 - 3.2 m, IMM 2.1 - 2.9 m, adaptive 2.1 - 3.2 m against 5.2 m."""
     console = preset("console").params
-    for kind in ("cv", "imm", "adaptive"):
-        params = [with_changes(console, {"seed": s, "duration": 40.0, "sensors.sigma_xyz": sigma,
-                                         "filter.kind": kind})
-                  for s in range(5)]  # fmt: skip
-        for r in run_batch(params):
-            rms = float(np.sqrt(np.mean(estimate_error(r.log, 10.0) ** 2)))
-            assert r.error is None and rms < raw, (kind, sigma, rms, raw)
-            assert r.log.column("reacquisitions")[-1] == 0, (kind, sigma)
-            assert r.log.column("fix_age").max() < console.guidance.alarm_contact_lost_s
+    cases = [(kind, sigma) for sigma in (0.5, 1.5, SIGMA_MAX) for kind in ("cv", "imm", "adaptive")]
+    params = [with_changes(console, {"seed": s, "duration": 40.0, "sensors.sigma_xyz": sigma,
+                                     "filter.kind": kind})
+              for kind, sigma in cases for s in range(5)]  # fmt: skip
+    for i, log in enumerate(run_all(params)):  # match_sensor: scalar runs, on every core
+        kind, sigma = cases[i // 5]
+        raw = sigma * np.sqrt(3.0)
+        rms = float(np.sqrt(np.mean(estimate_error(log, 10.0) ** 2)))
+        assert rms < raw, (kind, sigma, rms, raw)
+        assert log.column("reacquisitions")[-1] == 0, (kind, sigma)
+        assert log.column("fix_age").max() < console.guidance.alarm_contact_lost_s
 
 
 def test_the_paper_filter_loses_the_diver_at_high_noise():
