@@ -34,12 +34,13 @@ path choices say so. Arrows at the AUV: the true current (cyan) and
 the observer's estimate (orange). The arrows beside the diver and the site are drag
 handles: drag them to move the diver or the site.
 
-**Plots** (the last 60 s). Range to the diver against r_safe; distance to the R2 goal
-(R2 only); path error |e_p| (eq. 13, R1 only); γ − γ_d, how far p_d(γ) is from the point
-nearest the site (R1 only); attitude error |R_e|, the angle of R_e (eq. 21); current
-estimate error |V̂_c − V_c| (the observer); diver estimate error north and east with
-its ±3σ band; with the imm tracker the manoeuvre model's probability, with the adaptive
-one its estimate of the fixes' noise σ (R̂ = σ² per axis).
+**Plots** (the last 60 s: the x axis is seconds ago, now at the right). Range to the diver
+against r_safe; distance to the R2 goal (R2 only); path error |e_p| (eq. 13, R1 only);
+γ − γ_d, how far p_d(γ) is from the point nearest the site (R1 only); attitude error
+|R_e|, the angle of R_e (eq. 21); current estimate error |V̂_c − V_c| (the observer);
+diver estimate error north and east with its ±3σ band; with the imm tracker the
+manoeuvre model's probability, with the adaptive one its estimate of the fixes' noise σ
+(R̂ = σ² per axis).
 
 **Sliders**. Tuning: the outer-loop gains k_p, λ_p, k_γ, ρ_γ, k_γ̃ (eqs. 16-17), the attitude
 gain k_ω (eq. 25), the inner loop's bandwidth (eq. 29), the current observer's gains;
