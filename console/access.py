@@ -56,9 +56,12 @@ def resolve_token(flag: str | None, environ: dict[str, str]) -> str | None:
     token = flag if flag is not None else environ.get(TOKEN_ENV) or None
     if token is None:
         return None
-    if token == AUTO:
-        return secrets.token_urlsafe(16)
-    return check_token(token, "--token" if flag is not None else TOKEN_ENV)
+    return chosen_token(token, "--token" if flag is not None else TOKEN_ENV)
+
+
+def chosen_token(value: str, name: str) -> str:
+    """`value` checked, or a random token if it is `auto`."""
+    return secrets.token_urlsafe(16) if value == AUTO else check_token(value, name)
 
 
 @dataclass(frozen=True)

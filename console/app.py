@@ -2,7 +2,7 @@
 
     auv-console [--host 127.0.0.1] [--port 8080] [--scenario console|PRESET|FILE] [--shared]
                 [--max-sessions N] [--workers N] [--token TOKEN|auto]
-                [--presenter-token TOKEN]
+                [--presenter-token TOKEN|auto]
 
 This process is the front (console/front.py): it listens on --host:--port, checks the
 access token, and splices every tab to one of --workers worker processes
@@ -23,7 +23,7 @@ import sys
 import threading
 from collections.abc import Callable
 
-from console.access import TOKEN_ENV, Access, check_token, resolve_token
+from console.access import TOKEN_ENV, Access, chosen_token, resolve_token
 from console.front import Front
 from console.server import DEFAULT_MAX_SESSIONS, ConsoleOptions
 from console.workers import WorkerPool
@@ -98,7 +98,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--presenter-token",
         default=None,
-        help="with --shared: the token of the presenter, who alone controls the simulation",
+        help="with --shared: the token of the presenter, who alone controls the simulation "
+        "('auto' makes one)",
     )
     return p
 
@@ -122,7 +123,7 @@ def access_from(args: argparse.Namespace) -> Access:
         if presenter is not None:
             if not args.shared:
                 raise StartupError("--presenter-token needs --shared (one simulation to present)")
-            check_token(presenter, "--presenter-token")
+            presenter = chosen_token(presenter, "--presenter-token")
             if presenter == token:
                 raise StartupError("--presenter-token must differ from --token")
     except ValueError as error:

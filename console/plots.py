@@ -1,8 +1,9 @@
 """Live telemetry plots (uPlot): strip charts of the last PLOT_WINDOW_S of sim time.
 
 The x axis is the age of the data, 60 s ago on the left to now on the right, always the
-whole window (`windowed`), so the charts scroll and the viewer never has to guess an x range. A restart shows its own t = 0 at once (the state
-the session previews, while paused too), never the old run's curves or zeros.
+whole window (`windowed`), so the charts scroll and the viewer never has to guess an x
+range. A restart shows its own t = 0 at once (the state the session previews, while
+paused too), never the old run's curves or zeros.
 
 Each plot is one `PlotSpec`: log columns in, named series out, and the position modes and
 diver trackers it applies to. In another mode, or with another tracker, the plot is

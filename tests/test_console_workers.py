@@ -24,8 +24,8 @@ from console_testing import wait_for_label, ws_client_module
 from test_console_sessions import K_P, _full_message, sees_the_auv_move, wait_for_notification
 
 from console.access import COOKIE, Access, resolve_token
+from console.app import access_from, open_network_warning, parser
 from console.app import main as app_main
-from console.app import open_network_warning
 from console.server import ConsoleOptions
 from console.workers import Admission, WorkerPool
 from sim.config import preset
@@ -356,3 +356,11 @@ def test_a_worker_refuses_a_tab_that_bypassed_the_front() -> None:
         assert pool.stats()[0]["sim_t"] == {} and list(pool.admission.sessions) == [0]
     finally:
         pool.stop()
+
+
+def test_the_lecture_command_makes_both_tokens() -> None:
+    """README and docs/workshop.md: `--shared --token auto --presenter-token auto`."""
+    args = parser().parse_args(["--shared", "--token", "auto", "--presenter-token", "auto"])
+    access = access_from(args)
+    assert access.token and access.presenter_token and access.token != access.presenter_token
+    assert access.role(access.presenter_token) is not access.role(access.token)
