@@ -44,7 +44,6 @@ class PlotSpec:
     columns: tuple[str, ...]  # log columns read (t is always first)
     series: tuple[tuple[str, str, float], ...]  # (label, colour, width) of each y series
     values: Callable[[Rows, SimParams], tuple[np.ndarray, ...]]
-    band: tuple[int, int] | None = None  # y series indices (from 1) filled between
     modes: frozenset[PositionMode] = ALL_MODES  # the position modes it applies to
     trackers: frozenset[TrackerKind] = ALL_TRACKERS  # the diver trackers (filter.kind) too
     off_note: str = ""  # shown instead of the plot while it does not apply
@@ -131,8 +130,7 @@ PLOTS: tuple[PlotSpec, ...] = (
             ("+3σ", "rgba(43,179,192,0.8)", 1.0),
             ("−3σ", "rgba(43,179,192,0.8)", 1.0),
         ),
-        _diver_error,
-        band=(3, 4),
+        _diver_error,  # lines, not a filled band: it would close across the value-less edge
     ),
     PlotSpec(
         "IMM manoeuvre probability [–]",
@@ -184,15 +182,24 @@ COLUMNS = ("t", "position_mode", *sorted({name for spec in PLOTS for name in spe
 _MODE_CODES = {mode: float(POSITION_MODES.index(mode)) for mode in PositionMode}
 
 
-def _axis(space_px: int, size_px: int | None = None) -> uplot.Axis:
-    """An axis with a tick at least every `space_px` pixels (small plots need them dense)."""
+def _axis(space_px: int, size_px: int, **label) -> uplot.Axis:
+    """An axis with a tick at least every `space_px` pixels and `size_px` for its labels."""
     return uplot.Axis(
         stroke="#9aa7b0",
         space=space_px,
         size=size_px,
         grid=uplot.Axis_Grid(stroke="rgba(255,255,255,0.08)"),
         ticks=uplot.Axis_Ticks(stroke="rgba(255,255,255,0.15)"),
+        **label,
     )
+
+
+# The x axis says what its numbers are; y ticks at least 20 px apart, so that a small range
+# gets steps uPlot's labels (3 decimals at most) can tell apart ("0.014, 0.014, 0.013").
+AXES = (
+    _axis(40, 26, label="s ago", labelSize=14, labelGap=0, labelFont="11px sans-serif"),
+    _axis(20, 54),  # room for "0.575" (γ − γ_d)
+)
 
 
 def _options(spec: PlotSpec) -> dict:
@@ -203,17 +210,13 @@ def _options(spec: PlotSpec) -> dict:
             for label, color, width in spec.series
         ),
     )
-    bands = None
-    if spec.band is not None:
-        bands = (uplot.Band(series=spec.band, fill="rgba(43,179,192,0.15)"),)
     return {
         "series": series,
-        "bands": bands,
         "scales": {
             "x": uplot.Scale(time=False, auto=True, dir=-1),  # ages; the edge in the data
             "y": uplot.Scale(auto=True),
         },
-        "axes": (_axis(40, 30), _axis(16, 54)),  # y: room for "0.575" (γ − γ_d)
+        "axes": AXES,
         "padding": (12, 24, 0, 0),  # viser's, with room for the top tick label
         "legend": uplot.Legend(live=False),  # names only: no "--" values without a cursor
         "title": spec.title,
