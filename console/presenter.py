@@ -1,6 +1,7 @@
 """Presenter mode (`--shared --presenter-token T`): the presenter's tab controls the one
-simulation; every other tab is a viewer that sees it all, moves its own camera, and
-whose controls are shown disabled and ignored by the server.
+simulation; every other tab is a viewer that sees it all, moves its own camera, may
+download the run (its own copy), and whose other controls are shown disabled and ignored
+by the server.
 
 The front (console/front.py) tells a worker each tab's role in the `X-Auv-Role` header of
 its websocket handshake; a tab that reached the worker some other way counts as a viewer.
@@ -9,6 +10,7 @@ its websocket handshake; a tab that reached the worker some other way counts as 
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from typing import Any
 
 import viser
@@ -33,8 +35,12 @@ def request_header(client: viser.ClientHandle, name: str) -> str | None:
 class Presenter:
     """Who controls the shared session; guards every control message of `server`."""
 
-    def __init__(self, server: viser.ViserServer) -> None:
+    def __init__(
+        self, server: viser.ViserServer, open_to_viewers: Callable[[], set[str]] = set
+    ) -> None:
+        """`open_to_viewers()`: the uuids of the controls a viewer may use too."""
         self.viser = server
+        self.open_to_viewers = open_to_viewers
         self._lock = threading.Lock()
         self._presenters: set[int] = set()
         self.ignored = 0  # control messages from viewers dropped
@@ -65,7 +71,7 @@ class Presenter:
 
     def _presenter_only(self, handler):
         async def guarded(client_id, message):
-            if self.is_presenter(client_id):
+            if self.is_presenter(client_id) or self._open(message):
                 await handler(client_id, message)
                 return
             self.ignored += 1
@@ -75,13 +81,19 @@ class Presenter:
 
         return guarded
 
+    def _open(self, message: object) -> bool:
+        return (
+            isinstance(message, viser_messages.GuiUpdateMessage)
+            and message.uuid in self.open_to_viewers()
+        )
+
     def _inputs(self) -> dict[str, Any]:
         return dict(self.viser.gui._gui_input_handle_from_uuid)
 
     def _disable_controls(self, client: viser.ClientHandle) -> None:
         if self.is_presenter(client.client_id):
             return
-        for uuid in self._inputs():
+        for uuid in self._inputs().keys() - self.open_to_viewers():
             self._send(client, uuid, {"disabled": True})
 
     def _restore(self, client: viser.ClientHandle, uuid: str) -> None:

@@ -64,6 +64,11 @@ LOST_TEXT = (
     "The worker process that ran your previous session stopped. This is a new session; "
     "the console went on for everyone else."
 )
+VIEWER_TITLE = "You are watching the presenter's simulation"
+VIEWER_TEXT = (
+    "The presenter controls it: the controls here are greyed out. You can move your own "
+    "camera and download the run (Data tab)."
+)
 REAP_PERIOD_S = 1.0  # how often sessions and places in line are checked for a gone client
 TURNED_AWAY_CLOSE_S = 5.0  # a tab beyond the waiting line is disconnected this long after
 TRY_AGAIN_LATER = 1013  # the websocket close code it gets (its page keeps the notice, dimmed)
@@ -135,7 +140,9 @@ class ConsoleServer:
             audience = self._audience(self._all_clients, self.viser._websock_server)
             self.shared_view = self._build(self.viser.scene, self.viser.gui, audience)
             self.scheduler.add(self.shared_view)
-        self.presenter = Presenter(self.viser) if options.shared and options.presenter else None
+        self.presenter = None
+        if options.shared and options.presenter:
+            self.presenter = Presenter(self.viser, self._open_to_viewers)
         self.viser.on_client_connect(self._on_connect)
         self.viser.on_client_disconnect(self._on_disconnect)
         self._stopping = threading.Event()
@@ -318,8 +325,15 @@ class ConsoleServer:
 
     # -- what tabs see: the builder thread ------------------------------------------------
 
+    def _open_to_viewers(self) -> set[str]:
+        """The shared view's controls a presenter's viewers may use: the downloads."""
+        view = self.shared_view
+        return set() if view is None else {b._impl.uuid for b in view.panel.data.download_buttons}
+
     def _greet(self, client: viser.ClientHandle) -> None:
         aim_camera(client.camera, self.options.scenario)
+        if self.presenter is not None and not self.presenter.is_presenter(client.client_id):
+            client.add_notification(VIEWER_TITLE, VIEWER_TEXT, auto_close_seconds=None)
         if request_header(client, NOTICE_HEADER) == LOST_NOTICE:
             client.add_notification("Your session was lost", LOST_TEXT, color="orange")
         asked = request_header(client, url_scenario.HEADER)

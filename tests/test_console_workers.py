@@ -272,6 +272,8 @@ async def _presenter_and_viewer(console: Console) -> None:
         console.ws, headers={"Cookie": f"{COOKIE}={TOKEN}", "X-Auv-Role": "presenter"}
     )
     viewer.ws.close_timeout = 1.0
+    told = await wait_for_notification(viewer, "You are watching the presenter's simulation")
+    assert "presenter controls it" in told and "download" in told
     k_p = await wait_for_label(viewer, K_P)
     await wait_for_label(presenter, K_P)
     start = viewer.gui[k_p].value
@@ -283,6 +285,11 @@ async def _presenter_and_viewer(console: Console) -> None:
     assert await viewer.wait_for(lambda c: c.gui[k_p].value == start, 10)
     await presenter.send_gui_value(k_p, start + 0.25)  # the presenter's change reaches all
     assert await viewer.wait_for(lambda c: abs(c.gui[k_p].value - (start + 0.25)) < 1e-9, 30)
+    csv = viewer.gui_uuid("Download log (CSV)")  # a viewer may download its own copy
+    assert viewer.gui[csv].props.get("disabled") is not True
+    await viewer.send_gui_value(csv, True)
+    assert await viewer.wait_for(lambda c: c.message_counts["FileTransferStartDownload"] > 0, 30)
+    assert presenter.message_counts["FileTransferStartDownload"] == 0
     await viewer.close()
     await presenter.close()
 

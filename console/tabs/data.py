@@ -35,6 +35,7 @@ class DataTab(Tab):
         gui, controls = self.gui, self.controls
         self.scenarios = context.scenarios
         self.chosen = context.base.name
+        self.download_buttons: list[viser.GuiButtonHandle] = []
         with gui.add_folder("Scenario"):
             self.scenario_choice = controls.dropdown(
                 "Preset",
@@ -98,6 +99,7 @@ class DataTab(Tab):
 
     def _download_button(self, label: str, icon: str, kind: str, hint: str) -> None:
         button = self.gui.add_button(label, icon=icon, hint=hint)
+        self.download_buttons.append(button)  # a presenter's viewers may press them too
         # a download waits for the loop thread: outside the lock, which `sync` takes there
         button.on_click(lambda event: self.actions.download(kind, event.client))
 
