@@ -6,9 +6,10 @@ is an array whose LAST axis is the run, a (3, B) position, a (6, 6, B) covarianc
 gain. Any field of SimParams may differ between runs (gains, vehicle, sensors, filter, diver
 motion, current, dt, duration, log_every, modes, path shape, target frame, anchor): the
 categorical choices (position and heading mode, path shape and anchor, diver motion, USBL
-model, varying current, DVL noise, acceleration feed-forward) are masks, and each variant
-is computed only when a run in the batch uses it. A run that locates the diver by other
-means than the USBL (LBL, range-only, visual: `scalar_only`) is run by the scalar loop
+model, an R matched to it, varying current, DVL noise, acceleration feed-forward) are
+masks, and each variant is computed only when a run in the batch uses it. A run that
+locates the diver by other means than the USBL (LBL, range-only, visual), or with another
+tracker than the CV filter (`scalar_only`), is run by the scalar loop
 (sim.runner) instead, so a mixed batch still gives every run's own numbers, the others at
 batch speed. The plant's RK4 step, the bulk of the work, is a numba kernel (a
 loop over the runs with the scalar `rk4_step`'s float operations in its order; compiled
@@ -57,7 +58,7 @@ from sim.params import (
 from sim.runner import SimulationError, run
 from sim.sensors import LOSS_A, LOSS_B, LOSS_C, LOSS_D
 from sim.streams import Source
-from sim.tracking import ANY_GATED_FACTOR, SAMPLE_TOLERANCE, noise_of_steps
+from sim.tracking import ANY_GATED_FACTOR, MIN_VARIANCE, SAMPLE_TOLERANCE, noise_of_steps
 
 _BLOCK = streams.BLOCK
 _P1 = np.array([1, 2, 0])  # cyclic permutations for the cross products
@@ -225,6 +226,7 @@ class _Consts(_Batch):
         fp = [p.filter for p in ps]
         self.q = np.array([f.sigma_q**2 for f in fp])
         self.r_diag = _rows([f.r_diag for f in fp])
+        self.match_sensor = np.array([f.match_sensor for f in fp], bool)
         self.gate = np.array([f.gate_chi2 for f in fp])
         self.ts = np.array([p.tracking.sample_period for p in ps])  # inf: one prediction per fix
         self.reacquire = np.array([f.reacquire_fixes for f in fp])
@@ -620,9 +622,9 @@ def _enqueue(s: _State, runs, n, t_meas, t_arrival, z, lost) -> None:
     s.q_lost[slot, runs] = lost
 
 
-def _deliver(c: _Consts, s: _State, t: np.ndarray) -> None:
+def _deliver(c: _Consts, s: _State, t: np.ndarray, p_auv: np.ndarray) -> None:
     """Process the events whose acoustic delay has passed, in the order they were sent, each
-    only if it is not older than the estimate (sim.loop)."""
+    only if it is not older than the estimate (sim.loop); p_auv (3, B): the AUV now."""
     if not s.q_used.any():
         return
     ready = s.q_used & (s.q_t_arrival <= t + 1e-9)
@@ -634,7 +636,7 @@ def _deliver(c: _Consts, s: _State, t: np.ndarray) -> None:
         if fresh.any():
             use = runs[fresh]
             _process_fixes(c, s, use, t_meas[fresh], s.q_z[:, slot[fresh], use],
-                           s.q_lost[slot[fresh], use])  # fmt: skip
+                           s.q_lost[slot[fresh], use], p_auv[:, use])  # fmt: skip
         s.q_used[slot, runs] = False
         ready[slot, runs] = False
 
@@ -642,9 +644,11 @@ def _deliver(c: _Consts, s: _State, t: np.ndarray) -> None:
 # --- estimate: the diver tracker, eq. (1)-(8), and the current observer ----------------------
 
 
-def _process_fixes(c: _Consts, s: _State, runs, t, z, lost) -> None:
+def _process_fixes(c: _Consts, s: _State, runs, t, z, lost, p_auv) -> None:
     """sim.tracking.process_fix for the given runs at once: predict to the fix time (5), gate
-    by the squared Mahalanobis distance, update by (6) in Joseph form as filterpy does."""
+    by the squared Mahalanobis distance, update by (6) in Joseph form as filterpy does; R is
+    the filter's (8), or with match_sensor the sensor's at the fix (sim.tracking.sensor_noise,
+    the AUV at p_auv)."""
     n = runs.size
     dt = t - s.tr_t[runs]
     F = np.broadcast_to(np.eye(6), (n, 6, 6)).copy()  # Phi, eq. (3)
@@ -654,6 +658,9 @@ def _process_fixes(c: _Consts, s: _State, runs, t, z, lost) -> None:
     P = P + _process_noise(c.q[runs], c.ts[runs], dt)  # Q, eq. (7), every T_s
     R = np.zeros((n, 3, 3))
     R[:, [0, 1, 2], [0, 1, 2]] = c.r_diag[:, runs].T  # eq. (8)
+    matched = c.match_sensor[runs] & ~lost
+    if matched.any():
+        R[matched] = _sensor_noise(c, runs[matched], z[:, matched], p_auv[:, matched])
     y = z.T - x[:, :3]
     S = P[:, :3, :3] + R
     nis = np.einsum("ni,ni->n", y, np.linalg.solve(S, y[:, :, None])[:, :, 0])
@@ -681,6 +688,30 @@ def _process_fixes(c: _Consts, s: _State, runs, t, z, lost) -> None:
     s.g_len[runs[accepted]] = s.g_run[runs[accepted]] = s.g_streak[runs[accepted]] = 0
     if rejected.any():
         _gated(c, s, runs[rejected], t[rejected], z[:, rejected])
+
+
+def _sensor_noise(c: _Consts, runs, z, p_auv) -> np.ndarray:
+    """(n, 3, 3) sim.tracking.sensor_noise of each run's fix z (3, n) seen from p_auv."""
+    n = runs.size
+    eye = np.broadcast_to(np.eye(3), (n, 3, 3))
+    R = eye * np.maximum(c.sigma_xyz[runs] ** 2, MIN_VARIANCE)[:, None, None]  # PAPER
+    realistic = c.realistic[runs]
+    if realistic.any():
+        b = runs[realistic]
+        d = (z - p_auv)[:, realistic]
+        r = np.maximum(np.sqrt(_dot3(d, d)), 1e-6)
+        u = d / r
+        sigma_angle = c.sigma_angle[b] * (1.0 + c.inflation[b] * (1.0 - u[2] * u[2]))  # cos^2(el)
+        along = (c.sigma_r[b] + c.sigma_rf[b] * r) ** 2
+        across = (r * sigma_angle) ** 2
+        uu = u.T[:, :, None] * u.T[:, None, :]
+        R = R.copy()
+        R[realistic] = (
+            along[:, None, None] * uu
+            + across[:, None, None] * (eye[realistic] - uu)
+            + MIN_VARIANCE * eye[realistic]
+        )
+    return R
 
 
 def _gated(c: _Consts, s: _State, runs, t, z) -> None:
@@ -1040,7 +1071,7 @@ def _step(c: _Consts, s: _State, k: int, log: bool) -> tuple[np.ndarray, dict | 
         _refill_step_draws(c, s, k)
     dvl = _dvl(c, s, k, v_ground_b)
     _ping(c, s, t, x, R)
-    _deliver(c, s, t)
+    _deliver(c, s, t, x[:3])
 
     # estimate
     s.v_r_hat, s.c_hat = _observer(c, s, dvl, omega, R)
@@ -1195,8 +1226,6 @@ def scalar_only(p: SimParams) -> str | None:
         return f"sensors.localisation = {p.sensors.localisation.value!r} (only 'usbl' is batched)"
     if p.filter.kind != TrackerKind.CV:
         return f"filter.kind = {TrackerKind(p.filter.kind).value!r} (only 'cv' is batched)"
-    if p.filter.match_sensor:
-        return "filter.match_sensor = true (only the filter's own R is batched)"
     return None
 
 

@@ -15,7 +15,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sim.batch import BatchRun, batch_metrics, run_batch
+from sim.batch import BatchRun, batch_metrics, run_batch, scalar_only
 from sim.config import preset, with_changes
 from sim.log import COLUMNS, INDEX, Log
 from sim.loop import init_state, step
@@ -138,6 +138,24 @@ def mixed_params():
 
 def test_mixed_batch_equals_each_run_alone():
     for got, want in zip(*batch_and_scalar(mixed_params()), strict=True):
+        assert_same_run(got, want)
+
+
+def test_an_r_matched_to_the_sensor_equals_each_run_alone():
+    """filter.match_sensor (the console's default): each fix's R is the USBL model's, the
+    paper's sigma^2 I or the realistic model's along and across the line of sight (the
+    diver estimate in the logs, to 1e-9, depends on every fix's R)."""
+    console = preset("console").params
+    realistic = with_changes(preset("realistic_usbl").params, {"filter.match_sensor": True})
+    params = [
+        replace(console, duration=40.0, seed=1),
+        with_changes(console, {"duration": 40.0, "seed": 2, "sensors.sigma_xyz": 2.0}),
+        replace(realistic, duration=40.0),
+        with_changes(realistic, {"duration": 40.0, "seed": 3, "sensors.sigma_angle_deg": 3.0}),
+    ]
+    assert all(scalar_only(p) is None for p in params)
+    runs, scalar = batch_and_scalar(params)
+    for got, want in zip(runs, scalar, strict=True):
         assert_same_run(got, want)
 
 

@@ -17,12 +17,11 @@ SIGMA_MAX = next(s.hi for s in USBL_SLIDERS if s.path == "sensors.sigma_xyz")  #
 
 
 def test_the_batch_engine_runs_the_other_trackers_through_the_scalar_loop():
-    """A mixed batch: the IMM, adaptive and sensor-matched runs give exactly the runner's
-    log; the CV run stays batched."""
-    changes = [{}, {"filter.kind": "imm"}, {"filter.kind": "adaptive"},
-               {"filter.match_sensor": True, "sensors.usbl_model": "realistic"}]  # fmt: skip
+    """A mixed batch: the IMM and adaptive runs give exactly the runner's log; the CV run
+    stays batched (with an R matched to the sensor too: tests/test_batch.py)."""
+    changes = [{}, {"filter.kind": "imm"}, {"filter.kind": "adaptive"}]
     params = [with_changes(PAPER, {"duration": 6.0, **c}) for c in changes]
-    assert [scalar_only(p) is None for p in params] == [True, False, False, False]
+    assert [scalar_only(p) is None for p in params] == [True, False, False]
     runs = run_batch(params)
     for p, got in zip(params[1:], runs[1:], strict=True):
         np.testing.assert_array_equal(got.log.rows(), run(p).rows())
