@@ -13,6 +13,7 @@ import contextlib
 import io
 from pathlib import Path
 
+import numpy as np
 import viser
 
 from console.camera import initial_camera
@@ -34,7 +35,7 @@ def html_text(record: RunRecord) -> str:
         # would not load from file:// and would wash every colour out).
         scene = SceneView(server.scene, lambda _: None, record.params)
         scene.show_handles(False)
-        position, look_at = initial_camera(Scenario(record.scenario_name, "", record.params))
+        position, look_at = camera_over_run(record)
         server.initial_camera.up = (0.0, 0.0, -1.0)
         server.initial_camera.position = tuple(position)
         server.initial_camera.look_at = tuple(look_at)
@@ -45,6 +46,25 @@ def html_text(record: RunRecord) -> str:
     finally:
         with contextlib.redirect_stdout(io.StringIO()):
             server.stop()
+
+
+def camera_over_run(record: RunRecord) -> tuple[np.ndarray, np.ndarray]:
+    """(position, look_at) that keep the whole run in view: the page's camera cannot follow
+    (viser records the scene, not the camera). From the console's initial direction, at the
+    centre of everything the AUV, the diver and the site cover, and at least as far back
+    as that extent's diagonal (viser's 75-degree field of view then holds it)."""
+    position, look_at = initial_camera(Scenario(record.scenario_name, "", record.params))
+    log = record.log
+    points = np.vstack((
+        np.column_stack([log.column(name) for name in ("x", "y", "z")]),
+        np.column_stack([log.column(name) for name in ("diver_x", "diver_y", "diver_z")]),
+        np.asarray(record.params.guidance.site_n, float)[None, :],
+    ))  # fmt: skip
+    low, high = points.min(axis=0), points.max(axis=0)
+    centre = 0.5 * (low + high)
+    direction = position - look_at
+    distance = max(float(np.linalg.norm(direction)), float(np.linalg.norm(high - low)))
+    return centre + distance * direction / np.linalg.norm(direction), centre
 
 
 def _record_frames(

@@ -94,3 +94,24 @@ def test_the_page_replays_the_scene_from_file_with_a_timeline(page_file):
     assert yellow.sum() > 300  # the circle at r_safe (yellow) is drawn
     assert len(np.unique(pixels // 16, axis=0)) > 50  # a scene, not one colour
     assert outside == []
+
+
+@pytest.mark.parametrize("v0_n", [(0.3, 0.3, 0.0), (-0.4, 0.1, 0.0)])
+def test_the_pages_camera_keeps_the_whole_run_in_view(v0_n):
+    """The page cannot follow the pair (viser records no camera): from its camera, every
+    logged AUV and diver position and the site lie within viser's 75-degree view, for a
+    diver swimming away fast (the console's own start view lost them after minutes)."""
+    from console.html_replay import camera_over_run
+    from sim.config import preset, with_changes
+    from sim.recording import RunRecord
+    from sim.runner import run
+
+    params = with_changes(preset("paper").params, {"duration": 120.0, "diver.v0_n": v0_n})
+    log = run(params)
+    position, look_at = camera_over_run(RunRecord(log, params, "paper"))
+    axis = (look_at - position) / np.linalg.norm(look_at - position)
+    tracks = [np.column_stack([log.column(f"{who}{a}") for a in "xyz"]) for who in ("", "diver_")]
+    points = np.vstack([*tracks, np.asarray(params.guidance.site_n)])
+    rays = points - position
+    angles = np.degrees(np.arccos(rays @ axis / np.linalg.norm(rays, axis=1)))
+    assert angles.max() < 0.45 * 75.0
