@@ -355,10 +355,11 @@ def _rows(
 
     def pair(key: str, scale=1.0, digits=2, higher_better=False, beyond="not conv."):
         a, b = c.get(key, math.nan), d.get(key, math.nan)
+        shown = _fmt(a, scale, digits, beyond), _fmt(b, scale, digits, beyond)
         best = ""
-        if not (math.isnan(a) or math.isnan(b)) and a != b:
+        if not (math.isnan(a) or math.isnan(b)) and shown[0] != shown[1]:  # a tie as shown
             best = "c" if (a > b) == higher_better else "d"
-        return _fmt(a, scale, digits, beyond), _fmt(b, scale, digits, beyond), best
+        return *shown, best
 
     def section(title: str, name: str, stats: tuple[str, ...], scale=1.0, digits=2, **kw):
         rows.append((f"<b>{title}</b>", "", "", ""))

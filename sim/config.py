@@ -124,7 +124,7 @@ PRESETS: dict[str, tuple[str, dict[str, Any]]] = {
     ),
     "console": (
         "The paper scenario with the diver filter's R matched to the USBL model, so that the "
-        "noise slider re-tunes it (the console's default: the paper's fixed R = 0.1 m^2 loses "
+        "noise slider re-tunes it (the console's default: the paper's fixed R = 0.1 m² loses "
         "the diver beyond about 1 m of noise).",
         {"filter": {"match_sensor": True}},
     ),

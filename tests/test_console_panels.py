@@ -161,6 +161,10 @@ def test_run_controls(view: SessionView, clock: VirtualClock) -> None:
     clock.run(view, 1.0)
     assert view.session.speed == SPEEDS["5"]
     assert view.session.state.t == pytest.approx(5.0, abs=0.02)
+    for label in SPEEDS:  # the status writes the speed as its button does
+        view.panel.speed_group.value = label
+        clock.run(view, 0.3)
+        assert f">{label}×<" in view.panel.status.content, label
     view.panel.run_group.value = "Pause"
     clock.run(view, 0.5)
     k = view.session.state.k
