@@ -40,8 +40,14 @@ def html_text(record: RunRecord) -> str:
         server.initial_camera.position = tuple(position)
         server.initial_camera.look_at = tuple(look_at)
         serializer = server.get_scene_serializer()
+        # the page's timeline counts from its first frame: the run's own clock, just under
+        # the AUV's label (which is anchored above the same point)
+        clock = server.scene.add_label(
+            "/auv_tag/clock", "", position=(0.0, 1.0, -1.8), anchor="top-left",
+            font_screen_scale=0.75,
+        )  # fmt: skip
         with server.atomic():  # one wake-up of viser's loop, not one per frame (5 ms each)
-            _record_frames(scene, serializer, record)
+            _record_frames(scene, clock, serializer, record)
         return serializer.as_html()
     finally:
         with contextlib.redirect_stdout(io.StringIO()):
@@ -68,9 +74,13 @@ def camera_over_run(record: RunRecord) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _record_frames(
-    scene: SceneView, serializer: viser.infra.StateSerializer, record: RunRecord
+    scene: SceneView,
+    clock: viser.LabelHandle,
+    serializer: viser.infra.StateSerializer,
+    record: RunRecord,
 ) -> None:
-    """Each logged moment drawn at 10 Hz, the sim time between them recorded as sleeps."""
+    """Each logged moment drawn at 10 Hz, the sim time between them recorded as sleeps, the
+    run's clock (`clock`) at 1 Hz."""
     log, rows = record.log, record.log.rows()
     fix_times = [t for t, _ in record.fixes]
     last_t = None
@@ -85,6 +95,7 @@ def _record_frames(
         if frame % HISTORY_EVERY == 0:
             fixes = fixes_until(record.fixes, fix_times, moment.t)
             scene.update_history(log_until(log, i), fixes, moment.t)
+            clock.text = f"t = {moment.t:.0f} s"
 
 
 def write_html(path: Path, record: RunRecord) -> None:

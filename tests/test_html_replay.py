@@ -115,3 +115,31 @@ def test_the_pages_camera_keeps_the_whole_run_in_view(v0_n):
     rays = points - position
     angles = np.degrees(np.arccos(rays @ axis / np.linalg.norm(rays, axis=1)))
     assert angles.max() < 0.45 * 75.0
+
+
+def test_the_page_shows_the_runs_own_clock(tmp_path):
+    """The page's timeline starts at its first frame (the console sends its last 10
+    minutes): a label by the AUV gives the run's time, once a second."""
+    import viser
+
+    from console.html_replay import _record_frames
+    from console.scene import SceneView
+    from sim.config import preset, with_changes
+    from sim.recording import RunRecord
+    from sim.runner import run
+
+    params = with_changes(preset("paper").params, {"duration": 3.0})
+    log = run(params)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    shown: list[str] = []
+
+    class Clock:  # a label that keeps every text it was given
+        text = property(lambda self: "", lambda self, text: shown.append(text))
+
+    clock = Clock()
+    try:
+        scene = SceneView(server.scene, lambda _: None, params)
+        _record_frames(scene, clock, server.get_scene_serializer(), RunRecord(log, params, "p"))
+    finally:
+        server.stop()
+    assert shown == ["t = 0 s", "t = 1 s", "t = 2 s"]
