@@ -263,8 +263,9 @@ class SceneView:
     def _add_environment(self) -> None:
         s, size = self.scene, 2 * AREA_HALF_WIDTH_M
         # Viser's default lights without shadows and no environment map: in the water's fog
-        # they look the same, and a browser without a GPU (software WebGL) draws about twice
-        # the frames (bench/bench_client_fps.py), so it keeps up with the scene and controls.
+        # they look the same, and a browser without a GPU (software WebGL) draws about 1.5
+        # times the frames (bench/bench_client_fps.py), so it keeps up with the scene and
+        # answers a click sooner.
         s.configure_environment_map(None, environment_intensity=0.0)
         s.configure_default_lights(True, cast_shadow=False)
         s.configure_fog(35.0, 150.0, color=WATER_COLOR)

@@ -125,8 +125,8 @@ def test_the_fast_pose_serializer_gives_viser_s_own_bytes() -> None:
 
 
 def test_the_scene_is_lit_without_shadows_or_an_environment_map() -> None:
-    """Software WebGL (a laptop without a GPU) draws about twice the frames without them
-    (bench/bench_client_fps.py); a regression would halve a GPU-less tab's frame rate."""
+    """Software WebGL (a laptop without a GPU) draws about 1.5 times the frames without
+    them (bench/bench_client_fps.py)."""
     from viser import _messages
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
