@@ -190,8 +190,9 @@ def _run_state(session: Session) -> str:
 
 def _badge(text: str, color: str) -> str:
     return (
-        f"<span style='float:right;font-size:11px;font-weight:700;letter-spacing:.08em;"
-        f"padding:1px 7px;border-radius:4px;background:{color};color:#0b1418'>{text}</span>"
+        f"<span style='flex:none;margin-top:2px;font-size:11px;font-weight:700;"
+        f"letter-spacing:.08em;padding:1px 7px;border-radius:4px;background:{color};"
+        f"color:#0b1418'>{text}</span>"
     )
 
 
@@ -235,7 +236,8 @@ def _fault_banner(fault: str | None) -> str:
 
 _STATUS_TEMPLATE = (
     "<div style='font-family:Inter,Helvetica,sans-serif;color:#e8edf1;padding:2px 0 4px'>"
-    "{banner}<div style='font-size:15px;font-weight:700'>{run}{position}</div>"
+    "{banner}<div style='font-size:15px;font-weight:700;display:flex;gap:8px;"
+    "align-items:flex-start'><div style='flex:1'>{position}</div>{run}</div>"
     "<div style='font-size:12px;color:#9aa7b0;margin-bottom:6px'>{heading}</div>"
     "<div style='display:grid;grid-template-columns:1fr 1fr 1fr;gap:6px 10px'>{cells}</div>"
     "<div style='margin-top:6px'>{chips}</div>{fault}</div>"
