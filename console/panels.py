@@ -13,7 +13,7 @@ import viser
 from console.controls import Controls
 from console.plots import TelemetryPlots
 from console.session import Pause, Reset, Resume, Session, SessionCommand, SetSpeed, StepOnce
-from console.status import render_status
+from console.status import SPEEDS, render_status
 from console.tabs import PanelActions, Tab, TabContext
 from console.tabs.data import DataTab
 from console.tabs.events import EventsTab
@@ -24,7 +24,6 @@ from console.tabs.tuning_tab import TuningTab
 from console.tabs.world import WorldTab
 from sim.config import PRESETS, preset
 
-SPEEDS = {"¼": 0.25, "½": 0.5, "1": 1.0, "2": 2.0, "5": 5.0, "10": 10.0}
 RUN_COMMANDS: dict[str, SessionCommand] = {
     "Run": Resume(),
     "Pause": Pause(),

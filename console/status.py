@@ -25,7 +25,8 @@ OK_GREEN, WARN_AMBER, ALARM_RED = "#2fbf71", "#ffb000", "#ff4d4f"
 REPLAY_BLUE = "#5aa9ff"
 ALARM_VALUES = frozenset(a.value for a in Alarm)
 
-FRACTIONS = {0.25: "¼", 0.5: "½"}  # speeds as the Speed buttons write them
+SPEEDS = {"¼": 0.25, "½": 0.5, "1": 1.0, "2": 2.0, "5": 5.0, "10": 10.0}  # Speed buttons
+_SPEED_LABELS = {speed: label for label, speed in SPEEDS.items()}
 
 
 def render_status(session: Session) -> str:
@@ -40,7 +41,7 @@ def render_status(session: Session) -> str:
     clock = [
         ("sim time", f"{session.state.t:.{2 if session.paused else 1}f} s"),
         ("rt factor", "paused" if session.paused else f"{rtf:.2f}×" if math.isfinite(rtf) else "—"),
-        ("speed", f"{FRACTIONS.get(session.speed, f'{session.speed:g}')}×"),  # as its button
+        ("speed", f"{_SPEED_LABELS.get(session.speed, f'{session.speed:g}')}×"),  # as its button
     ]
     return _status(
         session.outputs,

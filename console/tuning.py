@@ -331,7 +331,10 @@ def _num(x: object) -> str:
     return str(getattr(x, "value", x))
 
 
-def _fmt(v: float, scale: float = 1.0, digits: int = 2, beyond: str = "not conv.") -> str:
+UNCONVERGED = "not conv."  # a statistic that is +inf: seeds that had not converged
+
+
+def _fmt(v: float, scale: float = 1.0, digits: int = 2, beyond: str = UNCONVERGED) -> str:
     """A statistic; `beyond` for +inf (a share of the seeds had not converged by the end)."""
     if math.isinf(v):
         return beyond
@@ -353,7 +356,7 @@ def _rows(
     """(label, candidate, defaults, which is better: 'c', 'd' or '') rows of the table of
     runs of `duration` s."""
 
-    def pair(key: str, scale=1.0, digits=2, higher_better=False, beyond="not conv."):
+    def pair(key: str, scale=1.0, digits=2, higher_better=False, beyond=UNCONVERGED):
         a, b = c.get(key, math.nan), d.get(key, math.nan)
         shown = _fmt(a, scale, digits, beyond), _fmt(b, scale, digits, beyond)
         best = ""

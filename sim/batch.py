@@ -705,7 +705,6 @@ def _sensor_noise(c: _Consts, runs, z, p_auv) -> np.ndarray:
         along = (c.sigma_r[b] + c.sigma_rf[b] * r) ** 2
         across = (r * sigma_angle) ** 2
         uu = u.T[:, :, None] * u.T[:, None, :]
-        R = R.copy()
         R[realistic] = (
             along[:, None, None] * uu
             + across[:, None, None] * (eye[realistic] - uu)
