@@ -7,6 +7,7 @@ and zooms around it. Choosing one also puts the camera at that choice's own dist
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -22,6 +23,7 @@ UP = np.array([0.0, 0.0, -1.0])  # NED: the viewer's up is -z
 FOLLOW_DEAD_BAND_M = 0.05  # a followed camera lags its target by at most this
 CLOSE_UP_M = 9.0  # "Follow AUV": the vehicle (about 1 m drawn) fills a tenth of the view
 TOP_DOWN_TILT = 0.02  # a straight-down view has no "up" for the orbit controls
+OBLIQUE_ELEVATION = 35.0  # degrees above the horizon a chosen view is brought to
 
 
 @dataclass(frozen=True)
@@ -114,10 +116,23 @@ def frame(camera: viser.CameraHandle, choice: CameraChoice, o: Outputs) -> None:
     if choice.top_down:
         north = np.array([-TOP_DOWN_TILT, 0.0, 0.0])  # seen from just south: north is up
         direction = UP + north
-    elif direction[2] > -0.1 * np.linalg.norm(direction):  # from below or level: lift it
-        direction = direction + 0.6 * np.linalg.norm(direction) * UP
-    direction = direction / max(float(np.linalg.norm(direction)), 1e-9)
+    else:
+        direction = _oblique(direction)
     place(camera, centre + distance * direction, centre)
+
+
+def _oblique(direction: np.ndarray) -> np.ndarray:
+    """The unit direction from the centre to the camera, kept where it looks obliquely down,
+    else brought to OBLIQUE_ELEVATION round the same bearing: from below or level the
+    scene is edge-on, and from straight above (after "Top-down") its depth is lost."""
+    direction = direction / max(float(np.linalg.norm(direction)), 1e-9)
+    elevation = math.degrees(math.asin(float(np.clip(-direction[2], -1.0, 1.0))))
+    if 5.0 < elevation < 70.0:
+        return direction
+    horizontal = direction[:2] if np.hypot(*direction[:2]) > 1e-6 else np.array([-1.0, 0.0])
+    horizontal = horizontal / np.hypot(*horizontal)  # its bearing; from the south if none
+    angle = math.radians(OBLIQUE_ELEVATION)
+    return np.array([*(math.cos(angle) * horizontal), 0.0]) + math.sin(angle) * UP
 
 
 def framed(camera: viser.CameraHandle, choice: CameraChoice, o: Outputs) -> bool:

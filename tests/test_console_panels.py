@@ -20,6 +20,7 @@ from console_testing import TIMEOUT_S, VirtualClock, blow_up, offline_view, wait
 from viser import UploadedFile
 from viser._messages import GuiUpdateMessage
 
+import console.camera as cameras
 import console.export as export_module
 import console.view as view_module
 from console.camera import CAMERAS, initial_camera
@@ -431,6 +432,32 @@ def test_a_camera_back_at_viser_default_pose_is_aimed_again(view: SessionView) -
         clock.run(view, 0.1)
         np.testing.assert_allclose(camera.look_at, look_at)
         np.testing.assert_allclose(camera.position, position)
+
+
+def test_a_chosen_view_after_top_down_looks_obliquely_again(view: SessionView) -> None:
+    """ "Top-down" puts the camera straight above; the next choice brings it back to an
+    oblique view round the same bearing (it kept looking straight down), while an oblique
+    or a level view the operator orbited to keeps its bearing."""
+    o = view.session.outputs
+    camera = SimpleNamespace(position=np.array([-10.0, 0.0, -1.0]), look_at=np.zeros(3))
+
+    def elevation_and_bearing() -> tuple[float, float]:
+        d = camera.position - camera.look_at
+        return (math.degrees(math.atan2(-d[2], math.hypot(d[0], d[1]))),
+                math.degrees(math.atan2(d[1], d[0])))  # fmt: skip
+
+    cameras.frame(camera, CAMERAS["Top-down (Fig. 6)"], o)
+    assert elevation_and_bearing()[0] > 85.0
+    cameras.frame(camera, CAMERAS["Diver and AUV"], o)
+    assert elevation_and_bearing()[0] == pytest.approx(cameras.OBLIQUE_ELEVATION)
+    for elevation, bearing in ((50.0, 120.0), (-20.0, 30.0)):
+        e, b = math.radians(elevation), math.radians(bearing)
+        camera.position = camera.look_at + 20 * np.array(
+            [math.cos(e) * math.cos(b), math.cos(e) * math.sin(b), -math.sin(e)]
+        )
+        cameras.frame(camera, CAMERAS["Follow diver"], o)
+        kept = elevation if elevation > 5.0 else cameras.OBLIQUE_ELEVATION
+        np.testing.assert_allclose(elevation_and_bearing(), (kept, bearing), atol=1e-9)
 
 
 def test_the_latest_of_concurrent_slider_moves_wins(view: SessionView, clock: VirtualClock) -> None:
