@@ -1,9 +1,11 @@
 """Static assets: vehicle, diver and site meshes (GLB, body frame x fwd, y right, z down)
-and the logo. A missing file gives None and the scene falls back to simple shapes."""
+and the logo. A missing file gives None and the scene falls back to simple shapes. And
+viser's page under the console's own title."""
 
 from __future__ import annotations
 
 import base64
+import html
 import sys
 from functools import cache
 from pathlib import Path
@@ -43,3 +45,14 @@ LOGO_SVG = """<svg xmlns="http://www.w3.org/2000/svg" width="200" height="32" vi
 
 def logo_data_url() -> str:
     return "data:image/svg+xml;base64," + base64.b64encode(LOGO_SVG.encode()).decode()
+
+
+VISER_TITLE = "<title>Viser</title>"  # in viser's built page, which has no setting for it
+
+
+def retitled(page: str, title: str) -> str:
+    """viser's page (its client, or a recording's HTML) with `title` in the browser's tab;
+    unchanged if viser's title is not found once."""
+    if page.count(VISER_TITLE) != 1:
+        return page
+    return page.replace(VISER_TITLE, f"<title>{html.escape(title)}</title>")

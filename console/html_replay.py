@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
+from console.assets import retitled
 from console.camera import initial_camera
 from console.replay import LoggedMoment, fixes_until, log_until
 from console.scene import SceneView
@@ -48,7 +49,7 @@ def html_text(record: RunRecord) -> str:
         )  # fmt: skip
         with server.atomic():  # one wake-up of viser's loop, not one per frame (5 ms each)
             _record_frames(scene, clock, serializer, record)
-        return serializer.as_html()
+        return retitled(serializer.as_html(), f"{record.scenario_name} · AUV–diver run replay")
     finally:
         with contextlib.redirect_stdout(io.StringIO()):
             server.stop()

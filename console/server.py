@@ -17,6 +17,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
+import functools
+import gzip
 import logging
 import math
 import random
@@ -27,6 +30,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from http import HTTPStatus
+from pathlib import Path
 from typing import Any
 
 import viser
@@ -36,7 +40,7 @@ from websockets.server import ServerProtocol
 
 from console import url_scenario
 from console.access import LOST_NOTICE, NOTICE_HEADER
-from console.assets import logo_data_url
+from console.assets import logo_data_url, retitled
 from console.camera import aim_camera, initial_camera
 from console.inbound import UPLOAD_PART_BYTES, MessageGuard, bounded_line
 from console.presenter import Presenter, request_header
@@ -506,6 +510,7 @@ def _bound_requests(server: viser.ViserServer) -> None:
     console must not run with those unbounded after a viser or websockets upgrade)."""
     loop = server._websock_server._background_event_loop
     patched = asyncio.run_coroutine_threadsafe(_patch_http_server(), loop).result(timeout=10)
+    _titled_pages()  # built once, before a first tab waits for it
     if not patched or not hasattr(ServerProtocol(), "max_message_size"):
         raise RuntimeError(
             "viser's websockets server was not found: HTTP paths and websocket messages "
@@ -533,11 +538,33 @@ def _bounded(serve: Callable[..., Any] | None) -> Callable[..., Any]:
         if len(request.path) > MAX_PATH_CHARS:
             return connection.respond(HTTPStatus.REQUEST_URI_TOO_LONG, "URI too long\n")
         try:
-            return None if serve is None else serve(connection, request)
+            response = None if serve is None else serve(connection, request)
         except OSError:  # e.g. a path segment over the file system's name limit
             return connection.respond(HTTPStatus.NOT_FOUND, "NOT FOUND\n")
+        return _with_title(request, response)
 
     return process_request
+
+
+def _with_title(request: Any, response: Any) -> Any:
+    """viser's page under the console's title in the browser's tab (viser's is "Viser",
+    and it has no setting for it): the same page, its <title> replaced."""
+    if response is None or response.status_code != HTTPStatus.OK:
+        return response
+    if request.path.partition("?")[0] not in ("/", "/index.html"):
+        return response
+    body = _titled_pages()[response.headers.get("Content-Encoding") == "gzip"]
+    del response.headers["Content-Length"]
+    response.headers["Content-Length"] = str(len(body))
+    return dataclasses.replace(response, body=body)
+
+
+@functools.cache
+def _titled_pages() -> tuple[bytes, bytes]:
+    """(plain, gzipped) viser's index.html under TITLE."""
+    page = (Path(viser.__file__).parent / "client" / "build" / "index.html").read_text("utf-8")
+    titled = retitled(page, TITLE).encode()
+    return titled, gzip.compress(titled)
 
 
 def _logged(job: Callable[..., None]) -> Callable[..., None]:

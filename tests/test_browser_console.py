@@ -14,7 +14,7 @@ from console_testing import console_server, wait_until
 from playwright.sync_api import Browser, Page
 
 from console.camera import CLOSE_UP_M, initial_camera
-from console.server import ConsoleServer
+from console.server import TITLE, ConsoleServer
 from console.session import Session
 from sim.params import PositionMode
 
@@ -55,6 +55,7 @@ def test_browser_drives_the_sim(browser: Browser, server: ConsoleServer) -> None
         canvas = page.locator("canvas").first
         box = canvas.bounding_box()
         assert box is not None and box["width"] > 300 and box["height"] > 300
+        assert page.title() == TITLE  # not viser's "Viser"
         for text in ("Telemetry", "Range to diver [m]", "R1 · following the diver", "RUNNING"):
             assert page.get_by_text(text).first.is_visible()
         assert wait_until(lambda: session.outputs is not None)

@@ -4,8 +4,10 @@ unknown and malformed messages change nothing beyond the bounds and break nothin
 from __future__ import annotations
 
 import asyncio
+import gzip
 import logging
 import math
+import re
 import threading
 import time
 import urllib.error
@@ -29,7 +31,7 @@ from console.inbound import (
     check_value,
 )
 from console.scene import HANDLE_OFFSET_M
-from console.server import MAX_MESSAGE_BYTES, _bound_requests
+from console.server import MAX_MESSAGE_BYTES, TITLE, _bound_requests
 from console.session import Pause
 from console.tuning import AREA_HALF_WIDTH_M, SEABED_DEPTH_M
 from sim.log import Log
@@ -383,6 +385,20 @@ def test_long_or_impossible_http_paths_get_a_clean_answer() -> None:
         assert status(server, "/" + "a" * 8000) == 414  # was a 500
         assert status(server, "/" + "a" * 300) == 404  # a name the file system refuses
         assert status(server, "/") == 200  # and the console still serves
+
+
+def test_the_page_has_the_console_title_in_both_encodings() -> None:
+    """viser's page says "Viser" in the browser's tab; the console's says what it is."""
+    with console_server() as server:
+        for encoding in ("gzip", "identity"):
+            url = f"http://127.0.0.1:{server.port}/?scenario=paper"
+            request = urllib.request.Request(url, headers={"Accept-Encoding": encoding})
+            with urllib.request.urlopen(request, timeout=10) as answer:
+                body = answer.read()
+                assert int(answer.headers["Content-Length"]) == len(body)
+                assert answer.headers["Content-Encoding"] == encoding
+            page = gzip.decompress(body) if encoding == "gzip" else body
+            assert re.findall(rb"<title>(.*?)</title>", page) == [TITLE.encode()]
 
 
 def test_the_http_path_bound_raises_if_it_finds_no_server_to_patch() -> None:

@@ -55,6 +55,7 @@ def test_the_page_is_one_self_contained_file(page_file):
     text = page_file[0].read_text()
     assert "window.__VISER_EMBED_DATA__=" in text
     assert not re.search(r"""<(script|link|img)[^>]+(src|href)=["']?(https?:)?//""", text)
+    assert re.findall(r"<title>(.*?)</title>", text)[0].endswith("AUV–diver run replay")
 
 
 def test_the_page_replays_the_scene_from_file_with_a_timeline(page_file):
