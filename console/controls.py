@@ -28,6 +28,15 @@ from sim.params import SimParams
 Vec3 = tuple[float, float, float]
 
 
+def show_chosen(group: viser.GuiButtonGroupHandle, name: str, labels: dict[str, float],
+                value: float) -> None:  # fmt: skip
+    """`group`'s label with the option in force ("Speed ×2"): viser's button groups light
+    none of their buttons."""
+    chosen = next((label for label, v in labels.items() if v == value), f"{value:g}")
+    if group.label != (label := f"{name} ×{chosen}"):
+        group.label = label
+
+
 def param_value(params: SimParams, path: str) -> Any:
     """The value of a dotted-path field (an enum as its value)."""
     value = functools.reduce(getattr, path.split("."), params)

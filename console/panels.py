@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import viser
 
-from console.controls import Controls
+from console.controls import Controls, show_chosen
 from console.plots import TelemetryPlots
 from console.session import Pause, Reset, Resume, Session, SessionCommand, SetSpeed, StepOnce
 from console.status import SPEEDS, render_status
@@ -90,7 +90,7 @@ class ControlPanel:
             "t = 0 (a restart keeps the run or pause state)",
         )
         controls.on_click(run, controls.choice(run, tuple(RUN_COMMANDS), self._on_run))
-        speed = gui.add_button_group("Speed ×", tuple(SPEEDS), hint="Sim seconds per wall second")
+        speed = gui.add_button_group("Speed ×1", tuple(SPEEDS), hint="Sim seconds per wall second")
         controls.on_click(speed, controls.choice(speed, tuple(SPEEDS), self._on_speed))
         self.run_group, self.speed_group = run, speed
 
@@ -117,5 +117,6 @@ class ControlPanel:
         options = RUN_OPTIONS if session.running else PAUSED_OPTIONS
         if self.run_group.options != options:
             self.run_group.options = options
+        show_chosen(self.speed_group, "Speed", SPEEDS, session.speed)
         for tab in self.tabs:
             tab.refresh(session)

@@ -100,7 +100,7 @@ def test_bad_gui_values_are_clamped_or_ignored() -> None:
                 await client.send_gui_updates(k_p, {"max": 1e9, "disabled": False})
                 await client.send_gui_updates(k_p, {"no_such_prop": 1})
                 await client.send_gui_value("no-such-uuid", 3.0)
-                await client.send_gui_value(await wait_for_label(client, "Speed ×"), "1000")
+                await client.send_gui_value(await wait_for_label(client, "Speed ×1"), "1000")
                 await client.send_gui_value(await wait_for_label(client, "Preset"), "../etc")
                 await client.send_gui_value(k_p, 7.5)  # past the max the client was "given"
                 await client.receive_for(1.0)

@@ -166,6 +166,7 @@ def test_run_controls(view: SessionView, clock: VirtualClock) -> None:
         view.panel.speed_group.value = label
         clock.run(view, 0.3)
         assert f">{label}×<" in view.panel.status.content, label
+        assert view.panel.speed_group.label == f"Speed ×{label}"  # viser lights no button
     view.panel.run_group.value = "Pause"
     clock.run(view, 0.5)
     k = view.session.state.k

@@ -102,6 +102,10 @@ def test_scrubbing_a_session_shows_that_moment_and_pauses_live() -> None:
         row = session.log.data[replay.history.row_at(1.5)]
         assert np.allclose(view.scene.auv.position, row[1:4])
         assert not view.scene.handles["diver"].visible  # no drags into the live run
+        view.panel.replay.rates.value = "5"  # as a click on its button
+        clock.run(view, 0.3)
+        assert view.panel.replay.rates.label == "Playback ×5"  # viser lights no button
+        assert "5× · paused" in view.panel.status.content
         view.timeline.request(lambda timeline: timeline.jump(1))  # to the gesture at 4 s
         clock.run(view, 0.05)
         assert replay.t == pytest.approx(4.0, abs=0.011)

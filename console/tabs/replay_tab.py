@@ -18,6 +18,7 @@ import viser
 from viser import UploadedFile
 
 from console.apart import ChildLostError, run_apart
+from console.controls import show_chosen
 from console.inbound import MAX_UPLOAD_BYTES, accept_uploads
 from console.session import Session
 from console.tabs import Tab, TabContext
@@ -68,7 +69,7 @@ class ReplayTab(Tab):
             moves = controls.choice(self.moves, (*MOVES, "Pause"), self._on_move)
             controls.on_click(self.moves, moves)
             self.rates = gui.add_button_group(
-                "Playback ×", tuple(RATE_LABELS), hint="Sim seconds per wall second"
+                "Playback ×1", tuple(RATE_LABELS), hint="Sim seconds per wall second"
             )
             rates = controls.choice(self.rates, tuple(RATE_LABELS), self._on_rate)
             controls.on_click(self.rates, rates)
@@ -178,6 +179,7 @@ class ReplayTab(Tab):
         if self.slider.min != first or self.slider.max != top:
             self.slider.min, self.slider.max = first, top
         self._show_t(t)
+        show_chosen(self.rates, "Playback", RATE_LABELS, self.timeline.rate)
         moves = PLAYING_MOVES if replay and replay.playing else MOVES
         if self.moves.options != moves:
             self.moves.options = moves
