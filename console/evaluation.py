@@ -368,16 +368,15 @@ def render_figure(
             never = n - ok.size
             shown = f"{label}" + (f" ({never} not converged)" if never else "")
             ax1.step(x, y, where="post", color=color, lw=1.8, ls=ls, label=shown)
-        ax1.axvspan(BAND_M, top, color="#ff4d4f", alpha=0.08, lw=0)
+        ax1.axvspan(BAND_M, top, color="#ff4d4f", alpha=0.08, lw=0, label="beyond r_safe ± 0.5 m")
         ax1.axvline(BAND_M, color="#ff4d4f", lw=1.0, ls=":")
-        ax1.text(BAND_M, 0.99, " r_safe ± 0.5 m", color="#ff8a8c", fontsize=7, va="top")
         ax1.set_xlim(0, top)
         ax1.set_ylim(0, 1.02)
         ax1.set_xlabel("range max |error| after convergence [m]")
         ax1.set_ylabel("fraction of seeds")
         ax1.set_title(title, loc="left")
         ax1.grid(True, lw=0.5)
-        ax1.legend(loc="upper left", frameon=False)
+        ax1.legend(loc="upper left", facecolor=style["axes.facecolor"], edgecolor="none")
 
         cap = top
         cx, dx = np.minimum(c_err, cap), np.minimum(d_err, cap)
@@ -392,11 +391,9 @@ def render_figure(
             ax2.legend(loc="upper left", frameon=False)
         ax2.set_xlim(0, cap * 1.02)
         ax2.set_ylim(0, cap * 1.02)
-        ax2.set_xlabel("defaults [m]")
+        ax2.set_xlabel("defaults [m]\nbelow the diagonal: the session's gains better")
         ax2.set_ylabel("session's gains [m]")
         ax2.set_title(f"Per seed: lower on {better}, higher on {worse} of {n}", loc="left")
-        ax2.text(0.97 * cap, 0.04 * cap, "below the line: the\nsession's gains do better",
-                 ha="right", va="bottom", fontsize=7, color="#8795a1")  # fmt: skip
         ax2.grid(True, lw=0.5)
         fig.tight_layout(pad=0.4, h_pad=1.0)
         buffer = io.BytesIO()
