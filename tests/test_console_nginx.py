@@ -97,6 +97,7 @@ def _answers(port: int) -> bool:
         return False
 
 
+@pytest.mark.solo  # real time
 def test_raw_clients_through_nginx_each_get_a_session_at_real_time(proxied: Proxied) -> None:
     async def scenario() -> None:
         clients = [await join(proxied) for _ in range(CLIENTS)]

@@ -198,6 +198,7 @@ def test_snapshot_is_a_copy_with_the_run_csv_columns(session: Session) -> None:
     assert [h.split(" [")[0] for h in header.split(",")] == list(COLUMNS)
 
 
+@pytest.mark.solo  # the wall clock
 def test_real_time_pacing_holds_the_requested_speed() -> None:
     """Over several seconds of wall clock the sim advances speed x wall time, within 5 %."""
     for speed in (1.0, 4.0):

@@ -57,6 +57,7 @@ def test_the_console_starts_with_r_matched_to_the_sensor():
 
 
 @pytest.mark.slow
+@pytest.mark.solo  # its runs on every core
 def test_the_trackers_keep_the_diver_over_the_whole_noise_range():
     """Seeds 0-4, 40 s, the console's default preset (R matched to the sensor; the adaptive
     tracker starts there) with each tracker at sigma 0.5, 1.5 and 3 m: no

@@ -12,4 +12,4 @@ if [[ ! -x /usr/bin/chromium || ! -x /usr/sbin/nginx ]]; then
 fi
 [[ -x .venv/bin/python ]] || python3 -m venv .venv
 .venv/bin/python -m pip install --quiet -e '.[test]'
-.venv/bin/python -m pytest -q "$@"
+.venv/bin/python -m pytest -q -n logical --dist loadfile "$@"  # every core; tests/conftest.py: solo tests
