@@ -62,10 +62,12 @@ class Controls:
         gui: viser.GuiApi,
         submit: Callable[[SessionCommand], None],
         params: Callable[[], SimParams],
+        tell: Callable[[str], None] = lambda text: None,
     ) -> None:
         self.gui = gui
         self.submit = submit
         self.params = params  # the session's current params (read only)
+        self.tell = tell  # the operator is told of a typed value not taken as typed
         self.param_handles: dict[str, viser.GuiInputHandle] = {}
         self.vectors: dict[str, VectorControl] = {}
         self.lock = threading.RLock()  # callbacks may write values that run callbacks
@@ -207,13 +209,12 @@ class Controls:
         self, spec: Bounded, handle: viser.GuiInputHandle, fallback: Callable[[], object]
     ) -> float | None:
         """The handle's value clamped to spec (written back if it changed), or None after
-        putting back `fallback()` when the value is not a number."""
-        value = spec.clamp(handle.value)
-        if value is None:
-            self.put_back(handle, fallback())
-            return None
-        if value != handle.value:
-            self.put_back(handle, value)
+        putting back `fallback()` when the value is not a number; either is told."""
+        typed, value = handle.value, spec.clamp(handle.value)
+        kept = fallback() if value is None else value
+        if kept != typed:
+            self.put_back(handle, kept)
+            self.tell(spec.refusal(typed, f"{kept:g}"))
         return value
 
     def put_back(self, handle: viser.GuiInputHandle, value: object) -> None:

@@ -68,6 +68,12 @@ class Bounded:
             return None
         return min(max(x, self.lo), self.hi) if math.isfinite(x) else None
 
+    def refusal(self, value: object, kept: object) -> str:
+        """What an operator is told of a typed `value` not taken as typed (`kept` instead)."""
+        shown = f"{value:g}" if isinstance(value, int | float) else repr(value)
+        wrong = "is outside" if self.clamp(value) is not None else "is not a number in"
+        return f"{self.label}: {shown} {wrong} {self.lo:g} to {self.hi:g}; {kept} is used."
+
 
 @dataclass(frozen=True)
 class ParamSlider(Bounded):
@@ -493,6 +499,11 @@ class EvaluationPanel:
             self.stale = gui.add_html("")
             self.table = gui.add_html("")
             self.figure = gui.add_html("")
+        self.seeds.on_update(lambda _: self._check_typed(SEEDS, self.seeds, self._seeds))
+        self.duration.on_update(
+            lambda _: self._check_typed(duration_bounds(self._duration_hi), self.duration,
+                                        self._duration)
+        )  # fmt: skip
         self.evaluate_button.on_click(lambda _: self.press_evaluate())
         self.cancel_button.on_click(lambda _: self.press_cancel())
 
@@ -510,6 +521,13 @@ class EvaluationPanel:
         return bounds.hi if value is None else value
 
     # -- callbacks (any thread) ----------------------------------------------------------
+
+    def _check_typed(self, bounds: Bounded, handle: viser.GuiSliderHandle, used) -> None:
+        """A value typed out of range is told of; `_show` puts the one used back in the
+        field (a value put back is in range: no lock is taken then, under `refresh`'s)."""
+        if bounds.clamp(handle.value) != handle.value:
+            with self._lock:
+                self.notice = html.escape(bounds.refusal(handle.value, f"{used():g}"))
 
     def press_evaluate(self) -> None:
         with self._lock:
@@ -575,6 +593,9 @@ class EvaluationPanel:
 
     def _show(self, status: JobStatus | None, session: Session) -> None:
         n = self._seeds()
+        for handle, used in ((self.seeds, n), (self.duration, self._duration())):
+            if handle.value != used:  # typed out of range (told by `_check_typed`)
+                handle.value = used
         if self.evaluate_button.label != self._button_label(n):
             self.evaluate_button.label = self._button_label(n)
         if duration_bounds(session.scenario.params.duration).hi != self._duration_hi:

@@ -104,7 +104,10 @@ class SessionView:
             set_labels=self._choose_labels,
             timeline=self.timeline,
         )
-        controls = Controls(gui, session.submit, lambda: session.params)
+        controls = Controls(
+            gui, session.submit, lambda: session.params,
+            tell=lambda text: self.notify("Value not taken as typed", text, "yellow"),
+        )  # fmt: skip
         self.panel = ControlPanel(gui, controls, actions, session)
         self.plots = self.panel.plots
         self._labels_request = self.scene.label_choice

@@ -94,13 +94,20 @@ def test_a_gain_slider_changes_the_running_sim(view: SessionView, clock: Virtual
 def test_out_of_range_values_are_clamped_and_non_numbers_ignored(
     view: SessionView, clock: VirtualClock, sent: float, expected_k_p: float | None
 ) -> None:
+    told: list[tuple[str, str]] = []
+    view.notify = lambda title, text, color: told.append((title, text))  # type: ignore[method-assign]
     before = view.session.params.gains.k_p
     handle = slider(view, "gains.k_p")
     handle.value = sent
     clock.run(view, 0.1)
     k_p = view.session.params.gains.k_p
     assert k_p == (before if expected_k_p is None else expected_k_p)
-    assert handle.value == k_p  # the browser is shown what the server took
+    assert handle.value == k_p  # the browser is shown what the server took, and told so:
+    wrong = "outside" if expected_k_p is not None else "not a number in"
+    assert told == [("Value not taken as typed", f"k_p [1/s]: {sent:g} is {wrong} 0.01 to 5; "
+                     f"{k_p:g} is used.")]  # fmt: skip
+    handle.value = 0.5  # in range: taken as typed, nothing told
+    assert len(told) == 1
 
 
 def test_current_sliders_set_the_current_vector(view: SessionView, clock: VirtualClock) -> None:
