@@ -322,6 +322,9 @@ def paired(candidate: Sequence[Result], defaults: Sequence[Result]) -> tuple[int
     return int((c < d).sum()), int((c > d).sum())
 
 
+NONE_CONVERGED = "No seed converged on either side:\nlengthen the duration"
+
+
 def render_figure(
     candidate: Sequence[Result],
     defaults: Sequence[Result],
@@ -377,6 +380,11 @@ def render_figure(
         ax1.set_title(title, loc="left")
         ax1.grid(True, lw=0.5)
         ax1.legend(loc="upper left", facecolor=style["axes.facecolor"], edgecolor="none")
+        if not finite.size:  # else two empty panels, one cross in a corner
+            box = {"facecolor": style["axes.facecolor"], "edgecolor": "#ffb000"}
+            for ax in (ax1, ax2):
+                ax.text(0.5, 0.45, NONE_CONVERGED, transform=ax.transAxes, ha="center",
+                        va="center", color="#ffb000", fontsize=9, bbox=box)  # fmt: skip
 
         cap = top
         cx, dx = np.minimum(c_err, cap), np.minimum(d_err, cap)

@@ -415,8 +415,19 @@ def render_outcome(request: EvalRequest, outcome: Outcome, stale: bool) -> tuple
             f"<td style='{_CELL}padding:1px 6px 1px 4px;{style_b}'>{b}</td></tr>"
         )
     dim = "opacity:0.45;" if stale else ""
+    none_converged = not any(
+        stats.get("converged_fraction", 0.0) > 0
+        for stats in (outcome.candidate_stats, outcome.defaults_stats)
+    )
+    warning = _box(
+        f"<b>No seed converged in {request.duration:g} s</b> on either side: nothing to "
+        "compare. The AUV first closes in on r_safe (about 35 s in the paper scenario); "
+        "lengthen Duration.",
+        _WARN,
+    )
     table = (
-        f"<div style='{_FONT};font-size:11.5px;color:{_TEXT};{dim}'>"
+        (warning if none_converged else "")
+        + f"<div style='{_FONT};font-size:11.5px;color:{_TEXT};{dim}'>"
         f"<div style='color:{_MUTED};margin-bottom:4px'>{html.escape(request.scenario)}, "
         f"{seeds}, {request.duration:g} s each. Session's gains: {html.escape(what)} "
         "(default in brackets).</div>"

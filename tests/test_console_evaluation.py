@@ -23,6 +23,7 @@ from console.evaluation import (
     JobState,
     JobStatus,
 )
+from console.tuning import render_outcome
 from console.view import SessionView
 from sim.batch import batch_metrics
 from sim.config import preset
@@ -77,6 +78,8 @@ def test_results_are_those_of_the_batch_engine_and_the_sweep(evaluator: Evaluato
     assert outcome.candidate_stats["runs"] == len(SEEDS)
     assert outcome.png.startswith(b"\x89PNG") and len(outcome.png) > 20_000
     assert outcome.better + outcome.worse <= len(SEEDS)
+    table, _ = render_outcome(request(), outcome, stale=False)
+    assert "No seed converged" not in table  # converged in 40 s: compared, no warning
 
     again = evaluator.submit(request(k_p=0.2))  # the defaults come from the cache
     status = finish(again)
@@ -163,6 +166,8 @@ def test_the_tuning_tab_evaluates_shows_and_marks_stale(view: SessionView) -> No
     panel.seeds.value, panel.duration.value = 3, 1e6  # clamped: 5 seeds, 200 s at most
     clock.run(view, 0.3)
     assert panel.evaluate_button.label == "Evaluate over 5 seeds"
+    assert (panel.seeds.value, panel.duration.value) == (5, 200)  # shown as used, and told:
+    assert "Duration [s]: 1e+06 is outside 10 to 200; 200 is used." in panel.status.content
     panel.duration.value = 20.0  # quick: the runs have not converged yet
     view.panel.param_handles["gains.k_p"].value = 0.35
     clock.run(view, 0.3)
@@ -179,6 +184,7 @@ def test_the_tuning_tab_evaluates_shows_and_marks_stale(view: SessionView) -> No
         assert text in table, text
     # 20 s is too short to converge: said as such, not as "never"
     assert "Not converged in 20 s" in table and "&gt; 20" in table and "never" not in table
+    assert "No seed converged in 20 s</b> on either side" in table
     assert "data:image/png;base64," in figure
     assert "Done" in panel.status.content and not panel.progress.visible
     assert "ignored" not in panel.status.content  # the notice went with the job
