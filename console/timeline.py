@@ -175,6 +175,7 @@ class Timeline:
         self.replay: Replay | None = None
         self.keep_running = False  # replaying leaves the live simulation running
         self.rate = 1.0
+        self.note = ""  # what the operator's last move could not do, shown by the Replay tab
         self._intended: bool | None = None  # the live run state this tick's requests left
         self._requests: queue.SimpleQueue[Callable[[Timeline], None]] = queue.SimpleQueue()
 
@@ -185,6 +186,8 @@ class Timeline:
         """Run the requests, follow the live history, play on; True if the operator
         changed something (then everything is drawn at once)."""
         changed = False
+        if not self._requests.empty():
+            self.note = ""  # a new move: the last one's note goes
         while not self._requests.empty():
             self._requests.get()(self)
             changed = True
@@ -251,7 +254,10 @@ class Timeline:
         (self.replay or self.replay_session()).step(rows)
 
     def jump(self, direction: int) -> None:
-        (self.replay or self.replay_session()).jump(direction)
+        replay = self.replay or self.replay_session()
+        if not replay.jump(direction):
+            way = "before" if direction < 0 else "after"
+            self.note = f"No event (mode change, gesture, alarm) {way} t = {replay.t:.1f} s."
 
     def set_keep_running(self, keep: bool) -> None:
         self.keep_running = keep

@@ -110,6 +110,15 @@ def test_scrubbing_a_session_shows_that_moment_and_pauses_live() -> None:
         clock.run(view, 0.05)
         assert replay.t == pytest.approx(4.0, abs=0.011)
         assert "R2" in view.panel.status.content
+        view.timeline.request(lambda timeline: timeline.jump(1))  # none later: said so
+        clock.run(view, 0.3)
+        assert replay.t == pytest.approx(4.0, abs=0.011)
+        assert "No event (mode change, gesture, alarm) after t = 4.0 s." in (
+            view.panel.replay.source.content
+        )
+        view.timeline.request(lambda timeline: timeline.scrub(3.0))  # another move: it goes
+        clock.run(view, 0.3)
+        assert "No event" not in view.panel.replay.source.content
         view.timeline.request(Timeline.back_to_live)
         clock.run(view, 1.0)
         assert view.timeline.replay is None and not session.paused

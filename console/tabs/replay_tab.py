@@ -185,6 +185,8 @@ class ReplayTab(Tab):
             self.moves.options = moves
         what = "live: this session" if replay is None else f"replaying {history.name}"
         source = f"<b>{html.escape(what)}</b>, {first:.1f}-{last:.1f} s"
+        if self.timeline.note:
+            source += f"<br><span style='color:#ffb000'>{html.escape(self.timeline.note)}</span>"
         if self.source.content != (text := _note(source, None)):
             self.source.content = text
 
