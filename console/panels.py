@@ -56,7 +56,8 @@ class ControlPanel:
         self._add_run_controls(gui)
         context = TabContext(gui, controls, actions, base, scenarios)
         group = gui.add_tab_group()
-        self.tabs: list[Tab] = [self._add_tab(group, tab, context) for tab in TABS]
+        # without icons: with them the five tabs take two rows in the panel's width
+        self.tabs: list[Tab] = [self._add_tab(group, tab, context, icon=False) for tab in TABS]
         side = gui.add_panel()
         with side.add_tab("Telemetry", viser.Icon.CHART_LINE):
             self.plots = TelemetryPlots(gui, session)
@@ -71,9 +72,12 @@ class ControlPanel:
 
     @staticmethod
     def _add_tab(
-        group: viser.GuiTabGroupHandle | viser.PanelHandle, tab: type[Tab], context: TabContext
+        group: viser.GuiTabGroupHandle | viser.PanelHandle,
+        tab: type[Tab],
+        context: TabContext,
+        icon: bool = True,
     ) -> Tab:
-        with group.add_tab(tab.title, tab.icon):
+        with group.add_tab(tab.title, tab.icon if icon else None):
             return tab(context)
 
     @property

@@ -31,8 +31,9 @@ _SPEED_LABELS = {speed: label for label, speed in SPEEDS.items()}
 
 def render_status(session: Session) -> str:
     """The status block: the active modes in words, clock, real-time factor, range, fix
-    age, peak thrust and the alarm chips. The clock shows 10 ms steps while paused; peak
-    thrust is the largest thruster demand as a percentage of its limit.
+    age, thrust demand and the alarm chips. The clock shows 10 ms steps while paused; the
+    thrust demand is the largest thruster demand as a percentage of its limit (over 100 %:
+    saturated).
 
     One truth for alarms: the chips are the session's active alarms (those the toasts and
     the event log announced), and a cell is red only while its alarm is active; a demand
@@ -100,7 +101,7 @@ def _status(
         *clock,
         ("range", f"{o.range:.2f} m" if o else "—"),
         ("fix age", f"{o.fix_age:.1f} s" if o else "—"),
-        ("peak thrust", f"{100 * o.saturation:.0f} %" if o else "—"),
+        ("thrust demand", f"{100 * o.saturation:.0f} %" if o else "—"),
     ]
     if o is not None and o.params.sensors.localisation is not Localisation.USBL:
         cells.append(("locating by", o.params.sensors.localisation.value.replace("_", " ")))
@@ -111,7 +112,7 @@ def _status(
     def color(key: str) -> str | None:
         if key in flagged:
             return ALARM_RED
-        return WARN_AMBER if key == "peak thrust" and o is not None and o.saturation > 1 else None
+        return WARN_AMBER if key == "thrust demand" and o is not None and o.saturation > 1 else None
 
     return _STATUS_TEMPLATE.format(
         banner=banner,
@@ -129,7 +130,7 @@ ALARM_CELLS = {
     Alarm.TOO_FAR: "range",
     Alarm.CONTACT_LOST: "fix age",
     Alarm.REACQUIRED: "fix age",
-    Alarm.SATURATION: "peak thrust",
+    Alarm.SATURATION: "thrust demand",
 }
 SEVERE = (Alarm.FAULT, Alarm.TOO_CLOSE, Alarm.CONTACT_LOST)
 HOLD_TOLERANCE_M = 0.5  # R2: within this of the goal counts as there

@@ -80,7 +80,7 @@ def test_browser_drives_the_sim(browser: Browser, server: ConsoleServer) -> None
         time.sleep(1.0)  # let the plots and the scene catch up for the picture
         ARTIFACTS.mkdir(exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "console_browser.png"))
-        assert page.get_by_text("peak thrust").first.is_visible()
+        assert page.get_by_text("thrust demand").first.is_visible()
         scene = canvas.screenshot()  # an empty or one-colour WebGL canvas compresses to a few kB
         assert len(scene) > 40_000, f"the 3D canvas looks empty ({len(scene)} bytes of PNG)"
         page.get_by_role("tab", name="Events").click()

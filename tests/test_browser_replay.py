@@ -39,7 +39,7 @@ def recording(tmp_path_factory) -> Iterator[Path]:
 
 
 def status_text(page: Page) -> str:
-    return page.get_by_text("peak thrust").first.locator("xpath=ancestor::div[3]").inner_text()
+    return page.get_by_text("thrust demand").first.locator("xpath=ancestor::div[3]").inner_text()
 
 
 def press(page: Page, thumb: Locator, key: str, shows: str) -> None:

@@ -78,7 +78,7 @@ def test_the_start_up_transient_raises_no_alarm() -> None:
         peak = max(peak, session.outputs.saturation)
     assert peak > 1.0  # the demand did exceed the limit
     assert not [e for e in session.events if e.kind == "alarm"]
-    assert "peak thrust" in render_status(session)
+    assert "thrust demand" in render_status(session)
 
 
 def test_chip_cells_and_event_log_tell_one_story_of_saturation() -> None:
