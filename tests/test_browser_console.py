@@ -72,6 +72,14 @@ def test_browser_drives_the_sim(browser: Browser, server: ConsoleServer) -> None
         for _ in range(5):
             thumb.press("ArrowRight")
         assert wait_until(lambda: session.params.gains.k_p == pytest.approx(k_p + 0.05))
+        row = page.get_by_text("k_p [1/s]", exact=True).locator(
+            "xpath=ancestor::div[.//*[@role='slider']][1]"
+        )
+        field = row.locator("input:not([type='hidden'])").last
+        field.fill("50")  # typed out of range: clamped, shown as used, and told
+        field.press("Enter")
+        page.get_by_text("k_p [1/s]: 50 is outside 0.01 to 5; 5 is used.").wait_for()
+        assert session.params.gains.k_p == 5.0 and field.input_value() == "5"
 
         assert wait_until(lambda: session.state.t > 3.0)
         moved = np.linalg.norm(session.outputs.eta[:3] - start)
@@ -85,7 +93,7 @@ def test_browser_drives_the_sim(browser: Browser, server: ConsoleServer) -> None
         assert len(scene) > 40_000, f"the 3D canvas looks empty ({len(scene)} bytes of PNG)"
         page.get_by_role("tab", name="Events").click()
         page.get_by_text("gesture stay").first.wait_for(state="visible")
-        page.get_by_text("k_p = 0.").first.wait_for(state="visible")  # named as in the UI
+        page.get_by_text("k_p = 5").first.wait_for(state="visible")  # named as in the UI
         page.get_by_role("tab", name="Help").click()
         page.get_by_text("Cooperation modes").first.wait_for(state="visible")
     finally:
