@@ -8,11 +8,13 @@ and zooms around it. Choosing one also puts the camera at that choice's own dist
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import viser
+from viser._messages import SetCameraLookAtMessage, SetCameraPositionMessage
 
 from sim.config import Scenario
 from sim.guidance import path_axes
@@ -150,7 +152,20 @@ def follow(camera: viser.CameraHandle, target: np.ndarray) -> None:
     times a second rather than at the full scene rate."""
     offset = target - camera.look_at
     if offset @ offset > FOLLOW_DEAD_BAND_M**2:
-        camera.position = camera.position + offset  # moves the look-at point with it
+        translate(camera, offset)
+
+
+def translate(camera: viser.CameraHandle, offset: np.ndarray) -> None:
+    """Move the camera and its look-at point by `offset`, as viser's position setter does,
+    but without solving for the orientation twice (its setters' 0.55 ms a call): a
+    translation keeps the orientation."""
+    state = camera._state
+    state.position = state.position + offset
+    state.look_at = state.look_at + offset
+    state.update_timestamp = time.time()
+    send = state.client._websock_connection.queue_message
+    send(SetCameraPositionMessage((*map(float, state.position),)))
+    send(SetCameraLookAtMessage((*map(float, state.look_at),)))
 
 
 def at_viser_default(camera: viser.CameraHandle) -> bool:

@@ -4,6 +4,7 @@ ignored, resets write the params back, downloads carry the log and metrics."""
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import json
 import math
@@ -16,7 +17,15 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from console_testing import TIMEOUT_S, VirtualClock, blow_up, offline_view, wait_until
+import viser
+from console_testing import (
+    TIMEOUT_S,
+    VirtualClock,
+    blow_up,
+    offline_view,
+    wait_until,
+    ws_client_module,
+)
 from viser import UploadedFile
 from viser._messages import GuiUpdateMessage
 
@@ -466,6 +475,50 @@ def test_a_chosen_view_after_top_down_looks_obliquely_again(view: SessionView) -
         cameras.frame(camera, CAMERAS["Follow diver"], o)
         kept = elevation if elevation > 5.0 else cameras.OBLIQUE_ELEVATION
         np.testing.assert_allclose(elevation_and_bearing(), (kept, bearing), atol=1e-9)
+
+
+def test_following_translates_the_camera_as_viser_s_own_setter_does() -> None:
+    """`console.camera.translate` (the follow's lean move) leaves a real client's camera
+    state as viser's position setter does, orientation included, and sends the same
+    messages."""
+    ws = ws_client_module()
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    done = threading.Event()
+
+    async def hold() -> None:  # a connected client, closed before the server stops
+        client = await ws.connect(f"ws://127.0.0.1:{server.get_port()}")
+        while not done.is_set():
+            await client.receive_for(0.05)
+        await client.close()
+
+    holder = threading.Thread(target=asyncio.run, args=(hold(),), daemon=True)
+    holder.start()
+    try:
+        assert wait_until(lambda: len(server.get_clients()) == 1)
+        camera = next(iter(server.get_clients().values())).camera
+        state = camera._state
+        sent: list[object] = []
+        state.client._websock_connection.queue_message = sent.append  # type: ignore[method-assign]
+        offset = np.array([0.3, -0.2, 0.1])
+        outcomes = []
+        for move in (lambda: setattr(camera, "position", camera.position + offset),
+                     lambda: cameras.translate(camera, offset)):  # fmt: skip
+            cameras.place(camera, np.array([12.0, 4.0, -9.0]), np.array([1.0, 2.0, 3.0]))
+            wxyz, sent[:] = state.wxyz.copy(), []
+            move()
+            np.testing.assert_allclose(state.wxyz, wxyz, atol=1e-12)  # a translation keeps it
+            messages = [(type(m).__name__, m.initial) for m in sent]
+            vectors = [getattr(m, "position", getattr(m, "look_at", None)) for m in sent]
+            outcomes.append((messages, np.concatenate([state.position, state.look_at, *vectors])))
+        (sent_by_viser, by_viser), (sent_by_ours, ours) = outcomes
+        assert sent_by_ours == sent_by_viser == [
+            ("SetCameraPositionMessage", False), ("SetCameraLookAtMessage", False)
+        ]  # fmt: skip
+        np.testing.assert_allclose(ours, by_viser, atol=1e-12)
+    finally:
+        done.set()
+        holder.join(timeout=5.0)
+        server.stop()
 
 
 def test_the_latest_of_concurrent_slider_moves_wins(view: SessionView, clock: VirtualClock) -> None:
