@@ -368,7 +368,7 @@ class SceneView:
         self.p_d = s.add_icosphere("/p_d", 0.22, P_D_COLOR)
         self.p_d_label = self._label("/p_d", "p_d(γ)", (0.0, 0.7, -0.9))
         self.p_d_site = s.add_icosphere("/p_d_site", 0.18, P_D_SITE_COLOR)
-        self.p_d_site_label = self._label("/p_d_site", "p_d(γ_d)", (0.0, 0.7, 0.9))
+        self.p_d_site_label = self._label("/p_d_site", "p_d(γ_d)", (0.0, 0.7, 1.7))  # below p_d(γ)
         self.fixes = self._cloud("/fixes", FIX_COLOR, 0.07)
         self.transponders = self._cloud("/lbl_transponders", SENSOR_COLOR, 0.5)
         self.frustum = s.add_line_segments(
