@@ -49,7 +49,8 @@ def html_text(record: RunRecord) -> str:
         )  # fmt: skip
         with server.atomic():  # one wake-up of viser's loop, not one per frame (5 ms each)
             _record_frames(scene, clock, serializer, record)
-        return retitled(serializer.as_html(), f"{record.scenario_name} · AUV–diver run replay")
+        page = serializer.as_html(dark_mode=True)  # the console's theme: its playback bar too
+        return retitled(page, f"{record.scenario_name} · AUV–diver run replay")
     finally:
         with contextlib.redirect_stdout(io.StringIO()):
             server.stop()

@@ -56,6 +56,7 @@ def test_the_page_is_one_self_contained_file(page_file):
     assert "window.__VISER_EMBED_DATA__=" in text
     assert not re.search(r"""<(script|link|img)[^>]+(src|href)=["']?(https?:)?//""", text)
     assert re.findall(r"<title>(.*?)</title>", text)[0].endswith("AUV–diver run replay")
+    assert "darkMode:true" in text  # the console's dark theme, its playback bar included
 
 
 def test_the_page_replays_the_scene_from_file_with_a_timeline(page_file):
