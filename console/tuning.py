@@ -510,11 +510,6 @@ class EvaluationPanel:
             self.stale = gui.add_html("")
             self.table = gui.add_html("")
             self.figure = gui.add_html("")
-        self.seeds.on_update(lambda _: self._check_typed(SEEDS, self.seeds, self._seeds))
-        self.duration.on_update(
-            lambda _: self._check_typed(duration_bounds(self._duration_hi), self.duration,
-                                        self._duration)
-        )  # fmt: skip
         self.evaluate_button.on_click(lambda _: self.press_evaluate())
         self.cancel_button.on_click(lambda _: self.press_cancel())
 
@@ -532,13 +527,6 @@ class EvaluationPanel:
         return bounds.hi if value is None else value
 
     # -- callbacks (any thread) ----------------------------------------------------------
-
-    def _check_typed(self, bounds: Bounded, handle: viser.GuiSliderHandle, used) -> None:
-        """A value typed out of range is told of; `_show` puts the one used back in the
-        field (a value put back is in range: no lock is taken then, under `refresh`'s)."""
-        if bounds.clamp(handle.value) != handle.value:
-            with self._lock:
-                self.notice = html.escape(bounds.refusal(handle.value, f"{used():g}"))
 
     def press_evaluate(self) -> None:
         with self._lock:
@@ -604,8 +592,12 @@ class EvaluationPanel:
 
     def _show(self, status: JobStatus | None, session: Session) -> None:
         n = self._seeds()
-        for handle, used in ((self.seeds, n), (self.duration, self._duration())):
-            if handle.value != used:  # typed out of range (told by `_check_typed`)
+        duration = duration_bounds(self._duration_hi)
+        fields = ((SEEDS, self.seeds, n), (duration, self.duration, self._duration()))
+        for bounds, handle, used in fields:  # the field shows the value used, and says why
+            if handle.value != used:
+                if bounds.clamp(handle.value) != handle.value:  # not merely a rounded count
+                    self.notice = html.escape(bounds.refusal(handle.value, f"{used:g}"))
                 handle.value = used
         if self.evaluate_button.label != self._button_label(n):
             self.evaluate_button.label = self._button_label(n)
