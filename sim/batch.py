@@ -11,9 +11,9 @@ masks, and each variant is computed only when a run in the batch uses it. A run 
 locates the diver by other means than the USBL (LBL, range-only, visual), or with another
 tracker than the CV filter (`scalar_only`), is run by the scalar loop
 (sim.runner) instead, so a mixed batch still gives every run's own numbers, the others at
-batch speed. The plant's RK4 step, the bulk of the work, is a numba kernel (a
-loop over the runs with the scalar `rk4_step`'s float operations in its order; compiled
-once and cached, see bench/bench_batch.py --cold); the rest is numpy.
+batch speed. The plant's RK4 step, the bulk of the work, is the numba kernel the scalar loop
+steps too (`sim.plant_kernel`, a loop over the runs; compiled once and cached, see
+bench/bench_batch.py --cold); the rest is numpy.
 
 Equivalence with the scalar loop: each stage is written element-wise in the scalar code's
 order of operations (the first step's signals agree to the last bit); the matrix products
@@ -37,7 +37,6 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from sim import streams
@@ -55,6 +54,7 @@ from sim.params import (
     TrackerKind,
     UsblModel,
 )
+from sim.plant_kernel import columns, rk4_kernel
 from sim.runner import SimulationError, run
 from sim.sensors import LOSS_A, LOSS_B, LOSS_C, LOSS_D
 from sim.streams import Source
@@ -437,13 +437,8 @@ class _Model(_Batch):
     """sim.params.PlantCoefficients of each run, as (n, B) rows."""
 
     def __init__(self, pcs):
-        self.m = _rows([pc.m for pc in pcs])
-        self.m_inv = _rows([pc.m_inv for pc in pcs])
-        self.d_lin = _rows([pc.d_lin for pc in pcs])
-        self.d_quad = _rows([pc.d_quad for pc in pcs])
-        self.net = np.array([pc.net_weight for pc in pcs])
-        arm = _rows([pc.moment_arm for pc in pcs])
-        self.arm_1, self.arm_2 = arm[_P1], arm[_P2]  # for the cross product of g(eta)
+        self.m, self.m_inv, self.d_lin, self.d_quad, self.net, self.arm = columns(pcs)
+        self.arm_1, self.arm_2 = self.arm[_P1], self.arm[_P2]  # for the cross product of g(eta)
 
 
 def _model_forces(md: _Model, nu: np.ndarray, down: np.ndarray, nu_damped: np.ndarray):
@@ -474,83 +469,10 @@ def _coriolis(m: np.ndarray, nu: np.ndarray) -> np.ndarray:
 # --- plant, eq. (9)-(10), and its RK4 step ---------------------------------------------------
 
 
-def _jit(fn):
-    """numba.njit(cache=True): compiled once, then loaded from __pycache__ next to this file
-    or, where that is read-only, from the user's cache (~/.cache/numba, NUMBA_CACHE_DIR). With
-    no writable cache directory at all numba raises; then compile in each process instead."""
-    try:
-        return numba.njit(cache=True)(fn)
-    except RuntimeError:  # "cannot cache function ...: no locator available for file ..."
-        return numba.njit(fn)
-
-
 def _rk4(c: _Consts, x, tau, current) -> np.ndarray:
     """sim.vehicle.rk4_step of every run: tau and V_c held, the quaternion renormalised."""
     p = c.plant
-    return _rk4_kernel(x, tau, current, c.dt, p.m, p.m_inv, p.d_lin, p.d_quad, p.net, p.arm_1)
-
-
-@_jit
-def _rk4_kernel(x, tau, current, dt, m, m_inv, d_lin, d_quad, net, arm_1):
-    """x (13, B) after one step dt (B,) of each run: the scalar rk4_step's float operations in
-    its order, in a compiled loop over runs (numpy's (13, B) temporaries were its cost)."""
-    x1 = np.empty_like(x)
-    k = np.empty((4, 13))  # k1..k4 of one run
-    xs = np.empty(13)  # where the next derivative is taken
-    for b in range(x.shape[1]):
-        gy, gz, gx = arm_1[0, b], arm_1[1, b], arm_1[2, b]  # arm_1 is the arm (x, y, z)[_P1]
-        for i in range(13):
-            xs[i] = x[i, b]
-        for j in range(4):
-            _derivative(xs, tau, current, m, m_inv, d_lin, d_quad, net[b], gx, gy, gz, b, k[j])
-            a = dt[b] if j == 2 else 0.5 * dt[b]  # x + h k1, x + h k2, x + dt k3
-            for i in range(13):
-                xs[i] = x[i, b] + a * k[j, i]
-        s = dt[b] / 6.0
-        for i in range(13):
-            x1[i, b] = x[i, b] + s * (k[0, i] + 2.0 * (k[1, i] + k[2, i]) + k[3, i])
-        qw, qx, qy, qz = x1[3, b], x1[4, b], x1[5, b], x1[6, b]
-        norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        x1[3, b], x1[4, b], x1[5, b], x1[6, b] = qw / norm, qx / norm, qy / norm, qz / norm
-    return x1
-
-
-@_jit
-def _derivative(x, tau, cur, m, m_inv, dl, dq, nw, gx, gy, gz, b, out):
-    """sim.vehicle.derivative (model_forces with nu_damped = nu) at x (13,) for run b (the
-    column of the (n, B) arguments), into out (13,): (9a), (9b) and (10) plus g(eta)."""
-    qw, qx, qy, qz = x[3], x[4], x[5], x[6]
-    u, v, w, p, q, r = x[7], x[8], x[9], x[10], x[11], x[12]
-    # R_nb from the quaternion; its last row is d = R^T e_z, the {N} down axis in {B}
-    r00 = 1 - 2 * (qy * qy + qz * qz)
-    r01 = 2 * (qx * qy - qw * qz)
-    r02 = 2 * (qx * qz + qw * qy)
-    r10 = 2 * (qx * qy + qw * qz)
-    r11 = 1 - 2 * (qx * qx + qz * qz)
-    r12 = 2 * (qy * qz - qw * qx)
-    dx = 2 * (qx * qz - qw * qy)
-    dy = 2 * (qy * qz + qw * qx)
-    dz = 1 - 2 * (qx * qx + qy * qy)
-    out[0] = r00 * u + r01 * v + r02 * w + cur[0, b]  # (9a): p_dot = R v_r + V_c
-    out[1] = r10 * u + r11 * v + r12 * w + cur[1, b]
-    out[2] = dx * u + dy * v + dz * w + cur[2, b]
-    out[3] = 0.5 * (-qx * p - qy * q - qz * r)  # (9b): q_dot = q (x) (0, omega) / 2
-    out[4] = 0.5 * (qw * p + qy * r - qz * q)
-    out[5] = 0.5 * (qw * q + qz * p - qx * r)
-    out[6] = 0.5 * (qw * r + qx * q - qy * p)
-    # (10): nu_dot = M^-1 (tau - C nu - D nu - g), C nu + D nu + g as in model_forces
-    a1, a2, a3 = m[0, b] * u, m[1, b] * v, m[2, b] * w
-    b1, b2, b3 = m[3, b] * p, m[4, b] * q, m[5, b] * r
-    f = (
-        q * a3 - r * a2 + (dl[0, b] + dq[0, b] * abs(u)) * u - nw * dx,
-        r * a1 - p * a3 + (dl[1, b] + dq[1, b] * abs(v)) * v - nw * dy,
-        p * a2 - q * a1 + (dl[2, b] + dq[2, b] * abs(w)) * w - nw * dz,
-        v * a3 - w * a2 + q * b3 - r * b2 + (dl[3, b] + dq[3, b] * abs(p)) * p + gz * dy - gy * dz,
-        w * a1 - u * a3 + r * b1 - p * b3 + (dl[4, b] + dq[4, b] * abs(q)) * q + gx * dz - gz * dx,
-        u * a2 - v * a1 + p * b2 - q * b1 + (dl[5, b] + dq[5, b] * abs(r)) * r + gy * dx - gx * dy,
-    )
-    for i in range(6):
-        out[7 + i] = m_inv[i, b] * (tau[i, b] - f[i])
+    return rk4_kernel(x, tau, current, c.dt, p.m, p.m_inv, p.d_lin, p.d_quad, p.net, p.arm)
 
 
 # --- sense: DVL, USBL pings and their delivery ----------------------------------------------

@@ -68,7 +68,8 @@ def _frozen(a) -> np.ndarray:
 
 @dataclass(frozen=True)
 class PlantCoefficients:
-    """The plant's coefficients as plain floats, for the scalar fast path of `derivative`."""
+    """The plant's coefficients as plain floats (`sim.vehicle.model_forces`) and as arrays
+    (`columns`, for the compiled RK4 step)."""
 
     m: tuple[float, ...]
     m_inv: tuple[float, ...]
@@ -86,6 +87,17 @@ class PlantCoefficients:
             d_quad=tuple(float(d) for d in vp.d_quad),
             net_weight=vp.weight - vp.buoyancy,
             moment_arm=tuple(vp.restoring_arm.tolist()),
+        )
+
+    @cached_property
+    def columns(self) -> tuple[np.ndarray, ...]:
+        """(m, m_inv, d_lin, d_quad, net, arm): this plant as the compiled RK4 step
+        (sim.plant_kernel) takes a batch of one, (n, 1) columns and net (1,)."""
+        vectors = (self.m, self.m_inv, self.d_lin, self.d_quad)
+        return (
+            *(np.array(v, dtype=float).reshape(-1, 1) for v in vectors),
+            np.array([self.net_weight]),
+            np.array(self.moment_arm, dtype=float).reshape(3, 1),
         )
 
 

@@ -13,12 +13,11 @@ compensates the nominal g.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from sim.frames import skew
 from sim.params import PlantCoefficients, VehicleParams
+from sim.plant_kernel import rk4_kernel
 
 
 def coriolis_matrix(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
@@ -57,9 +56,10 @@ def model_forces(
 ) -> list[float]:
     """C(nu) nu + D(nu) nu_damped + g(eta), the model terms of eq. (10) plus restoring forces.
 
-    The one source of the model: the plant (nu_damped = nu), the inner loop (29)/(33)
-    (nu_damped = nu_d) and the current observer all call it, with the true or the nominal
-    coefficients. C(nu) nu = [w x (M_v v); v x (M_v v) + w x (M_w w)] for a diagonal M
+    The plant in floats (`derivative`, nu_damped = nu), the inner loop (29)/(33)
+    (nu_damped = nu_d) and the current observer call it, with the true or the nominal
+    coefficients; the compiled plant (`sim.plant_kernel`) repeats it operation for operation.
+    C(nu) nu = [w x (M_v v); v x (M_v v) + w x (M_w w)] for a diagonal M
     (r_g = 0; m v x v = 0 lets M_v stand for A_v); D(nu) = diag(d_lin) + diag(d_quad) |nu|;
     g(eta) = -[(W - B) d; (W r_g - B r_b) x d] with weight at r_g = 0, buoyancy at r_b and
     d = R^T e_z, the {N} down axis seen in {B} (Fossen eq. 4.6). Written out in floats: on
@@ -87,7 +87,8 @@ def model_forces(
 def derivative(
     pc: PlantCoefficients, x: list[float], tau: list[float], current_n: list[float]
 ) -> list[float]:
-    """dx/dt of the plant, eq. (9a), (9b) (body form) and (10) plus g(eta), in floats."""
+    """dx/dt of the plant, eq. (9a), (9b) (body form) and (10) plus g(eta), in floats: the
+    reference of the compiled step `rk4_step` runs (tests/test_vehicle.py: the same bits)."""
     _px, _py, _pz, qw, qx, qy, qz, u, v, w, p, q, r = x
     # R_nb from the quaternion
     r00 = 1 - 2 * (qy * qy + qz * qz)
@@ -122,20 +123,12 @@ def derivative(
 def rk4_step(
     pc: PlantCoefficients, x: np.ndarray, tau: np.ndarray, current_n: np.ndarray, dt: float
 ) -> np.ndarray:
-    """One classical Runge-Kutta step with tau and V_c held; the quaternion is renormalised
-    so that R_nb stays in SO(3)."""
-    x0, t, c = x.tolist(), tau.tolist(), current_n.tolist()
-    h = 0.5 * dt
-    k1 = derivative(pc, x0, t, c)
-    k2 = derivative(pc, [a + h * b for a, b in zip(x0, k1)], t, c)  # noqa: B905 (13 each)
-    k3 = derivative(pc, [a + h * b for a, b in zip(x0, k2)], t, c)  # noqa: B905
-    k4 = derivative(pc, [a + dt * b for a, b in zip(x0, k3)], t, c)  # noqa: B905
-    s = dt / 6.0
-    x1 = [a + s * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x0, k1, k2, k3, k4)]  # noqa: B905
-    qw, qx, qy, qz = x1[3:7]
-    norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    x1[3:7] = qw / norm, qx / norm, qy / norm, qz / norm
-    return np.array(x1)
+    """One classical Runge-Kutta step of `derivative` with tau and V_c held; the quaternion is
+    renormalised so that R_nb stays in SO(3). Compiled: `sim.plant_kernel` with B = 1."""
+    x1 = rk4_kernel(
+        x.reshape(13, 1), tau.reshape(6, 1), current_n.reshape(3, 1), np.array([dt]), *pc.columns
+    )
+    return x1.reshape(13)
 
 
 def allocate(vp: VehicleParams, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:

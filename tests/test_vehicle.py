@@ -1,5 +1,7 @@
 """Vehicle model, eq. (9)-(10): structure, energy, integration accuracy, allocation."""
 
+import math
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -7,6 +9,7 @@ from scipy.optimize import linprog
 
 from sim.frames import quat_rate, quat_to_rot, rot_to_quat, rot_zyx
 from sim.params import VehicleParams
+from sim.plant_kernel import columns, rk4_kernel
 from sim.vehicle import (
     allocate,
     coriolis_matrix,
@@ -113,6 +116,65 @@ def test_rk4_agrees_with_solve_ivp_over_a_manoeuvre():
     assert np.allclose(quat_to_rot(x[3:7]), R_ref, atol=1e-6)
     assert np.allclose(x[7:], ref.y[7:, -1], atol=1e-6)
     assert np.linalg.norm(x[:3] - x0[:3]) > 2.0
+
+
+def python_rk4_step(pc, x, tau, current_n, dt):
+    """Classical RK4 on `derivative` in Python floats, the quaternion renormalised: the
+    reference of the compiled `rk4_step` (sim.plant_kernel)."""
+    x0, t, c = x.tolist(), tau.tolist(), current_n.tolist()
+    h = 0.5 * dt
+    k1 = derivative(pc, x0, t, c)
+    k2 = derivative(pc, [a + h * b for a, b in zip(x0, k1, strict=True)], t, c)
+    k3 = derivative(pc, [a + h * b for a, b in zip(x0, k2, strict=True)], t, c)
+    k4 = derivative(pc, [a + dt * b for a, b in zip(x0, k3, strict=True)], t, c)
+    s = dt / 6.0
+    ks = zip(x0, k1, k2, k3, k4, strict=True)
+    x1 = [a + s * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in ks]
+    norm = math.sqrt(sum(q * q for q in x1[3:7]))
+    x1[3:7] = (q / norm for q in x1[3:7])
+    return np.array(x1)
+
+
+def random_plant(rng):
+    """The BlueROV2 with every coefficient scaled by up to 30 %, buoyancy off-centre."""
+    scale = lambda v: tuple(float(a) for a in np.asarray(v) * rng.uniform(0.7, 1.3, np.size(v)))  # noqa: E731
+    return VehicleParams(
+        mass=VP.mass * rng.uniform(0.8, 1.2),
+        inertia=scale(VP.inertia),
+        added_mass=scale(VP.added_mass),
+        d_lin=scale(VP.d_lin),
+        d_quad=scale(VP.d_quad),
+        r_b=tuple(rng.uniform(-0.02, 0.02, 3)),
+    )
+
+
+def random_state(rng):
+    return np.concatenate(
+        (rng.normal(size=3), rot_to_quat(rot_zyx(*rng.uniform(-1, 1, 3))), random_nu(rng, 0.5))
+    )
+
+
+def test_the_compiled_step_gives_the_bits_of_rk4_on_the_float_model():
+    """Random plants, states, wrenches, currents and steps: the same bits. One batch of
+    them at once gives each run's own (the columns of each plant are its own)."""
+    plants, xs, taus, currents, dts = [], [], [], [], []
+    for _ in range(100):
+        vp = random_plant(RNG)
+        x, tau, current = random_state(RNG), RNG.normal(scale=20, size=6), RNG.normal(0, 0.3, 3)
+        dt = float(RNG.uniform(0.002, 0.05))
+        expected = python_rk4_step(vp.plant, x, tau, current, dt)
+        assert np.array_equal(rk4_step(vp.plant, x, tau, current, dt), expected)
+        plants.append(vp.plant), xs.append(x), taus.append(tau), currents.append(current)
+        dts.append(dt)
+    batch = rk4_kernel(
+        np.array(xs).T.copy(), np.array(taus).T.copy(), np.array(currents).T.copy(),
+        np.array(dts), *columns(plants),
+    )  # fmt: skip
+    alone = [
+        rk4_step(pc, x, t, c, dt)
+        for pc, x, t, c, dt in zip(plants, xs, taus, currents, dts, strict=True)
+    ]
+    assert np.array_equal(batch.T, np.array(alone))
 
 
 def test_rotation_stays_in_so3():
