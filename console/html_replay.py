@@ -44,7 +44,7 @@ def html_text(record: RunRecord) -> str:
         # the page's timeline counts from its first frame: the run's own clock, just under
         # the AUV's label (which is anchored above the same point)
         clock = server.scene.add_label(
-            "/auv_tag/clock", "", position=(0.0, 1.0, -1.8), anchor="top-left",
+            "/auv/clock", "", position=(0.0, 1.0, -1.8), anchor="top-left",
             font_screen_scale=0.75,
         )  # fmt: skip
         with server.atomic():  # one wake-up of viser's loop, not one per frame (5 ms each)

@@ -5,8 +5,8 @@ Node tree (every pose in {N} unless nested):
 | node                    | what                                                     |
 |-------------------------|----------------------------------------------------------|
 | /seabed                 | seabed grid at SEABED_DEPTH_M; water-coloured fog         |
-| /auv                    | body frame {B} with its axes; /auv/model the BlueROV2     |
-| /auv_tag                | at the AUV without turning: its label                     |
+| /auv                    | at the AUV without turning: its label, the range ring     |
+| /auv/body               | body frame {B} with its axes; /auv/body/model the BlueROV2 |
 | /diver                  | the true diver, turned along its velocity                 |
 | /diver_hat              | the estimated diver: marker, 3-sigma ellipsoid, the path |
 | /p_d, /p_d_site         | p_d(gamma) and p_d(gamma_d) (or the R2 goal)              |
@@ -317,12 +317,17 @@ class SceneView:
 
     def _add_bodies(self) -> None:
         s = self.scene
-        self.auv = s.add_frame("/auv", axes_length=1.4, axes_radius=0.04, origin_radius=0.05)
-        self._add_model(
-            "/auv/model", "bluerov2_heavy.glb", (0.46, 0.58, 0.25), AUV_COLOR, AUV_SCALE
+        # A moving frame that does not turn (the label and range ring stay upright) holds
+        # the turning body: a pose and an orientation a frame, where a body beside a tag
+        # would need a third message.
+        self.auv = s.add_frame("/auv", show_axes=False)
+        self.auv_body = s.add_frame(
+            "/auv/body", axes_length=1.4, axes_radius=0.04, origin_radius=0.05
         )
-        self.auv_tag = s.add_frame("/auv_tag", show_axes=False)  # at the AUV, not turning
-        self.auv_label = self._label("/auv_tag", "AUV", (0.0, 1.0, -1.8), main=True)
+        self._add_model(
+            "/auv/body/model", "bluerov2_heavy.glb", (0.46, 0.58, 0.25), AUV_COLOR, AUV_SCALE
+        )
+        self.auv_label = self._label("/auv", "AUV", (0.0, 1.0, -1.8), main=True)
         self.diver = s.add_frame("/diver", show_axes=False)
         self.diver_body = s.add_frame("/diver/body", show_axes=False)
         self._add_model("/diver/body/model", "diver.glb", (1.8, 0.58, 0.5), DIVER_COLOR)
@@ -372,11 +377,11 @@ class SceneView:
         self.fixes = self._cloud("/fixes", FIX_COLOR, 0.07)
         self.transponders = self._cloud("/lbl_transponders", SENSOR_COLOR, 0.5)
         self.frustum = s.add_line_segments(
-            "/auv/camera", frustum_segments(CameraParams()), SENSOR_COLOR, thickness=1.5,
+            "/auv/body/camera", frustum_segments(CameraParams()), SENSOR_COLOR, thickness=1.5,
             thickness_units="screen",
         )  # fmt: skip
         self.range_ring = s.add_line_segments(
-            "/auv_tag/range_ring", circle_segments(), SENSOR_COLOR, thickness=1.5,
+            "/auv/range_ring", circle_segments(), SENSOR_COLOR, thickness=1.5,
             thickness_units="screen",
         )  # fmt: skip
         self.trail_auv = self._cloud("/trail/auv", AUV_COLOR, 0.04)
@@ -493,12 +498,12 @@ class SceneView:
             self._draw_sensors(o.params)
         turn(self.path, rot_to_quat(rot_z(o.target_heading)))  # {T} turning with the diver
         move(self.auv, o.eta[:3])
-        move(self.auv_tag, o.eta[:3])
-        turn(self.auv, o.q_nb)
+        turn(self.auv_body, o.q_nb)
         move(self.diver, o.diver_p)
         wxyz = heading_quaternion(o.diver_v, self._diver_wxyz)
         if changed(self._diver_wxyz, wxyz, 1e-4):
-            self.diver_body.wxyz = self._diver_wxyz = wxyz
+            turn(self.diver_body, wxyz)
+            self._diver_wxyz = wxyz
         move(self.diver_hat, o.diver_p_hat)
         move(self.p_d, o.p_d)
 

@@ -417,7 +417,7 @@ def test_the_labels_checkbox_hides_and_shows_the_labels(
     view.panel.mission.labels_choice.value = "Main"
     clock.run(view, 0.05)
     shown = {name for name, label in labels.items() if label.label.visible}
-    assert shown == {"/auv_tag", "/diver", "/site"}
+    assert shown == {"/auv", "/diver", "/site"}
     view.panel.mission.labels_choice.value = "All"
     clock.run(view, 0.05)
     assert all(label.label.visible for label in labels.values())

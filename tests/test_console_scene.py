@@ -49,11 +49,35 @@ def test_history_fades_into_the_water_and_drops_old_points() -> None:
     assert colors[0][0] < 255 and colors[0][2] > 0  # older: towards the water colour
 
 
+def test_the_auv_body_turns_while_its_label_frame_only_moves() -> None:
+    """/auv/body holds the vehicle's attitude and /auv, its parent with the label and the
+    range ring, never turns; a frame moves the AUV with one position and one orientation
+    message."""
+    with offline_view() as view:
+        clock = VirtualClock()
+        clock.run(view, 3.0)
+        sent: list = []
+        interface = view.scene.scene._websock_interface
+        queue = interface.queue_message
+        interface.queue_message = lambda message: (sent.append(message), queue(message))
+        view.scene.update_fast(view.session.outputs)
+        o = view.session.outputs
+        np.testing.assert_allclose(view.scene.auv.position, o.eta[:3])
+        np.testing.assert_array_equal(view.scene.auv.wxyz, (1.0, 0.0, 0.0, 0.0))
+        np.testing.assert_allclose(quat_to_rot(view.scene.auv_body.wxyz), o.R_nb, atol=1e-12)
+        assert abs(o.eta[5]) > 0.05  # the vehicle has turned by now
+        assert view.scene.labels["/auv"].label.name.startswith("/auv/")
+        names = [(type(m).__name__, m.name) for m in sent if m.name.startswith("/auv")]
+        assert sorted(names) == [
+            ("SetOrientationMessage", "/auv/body"), ("SetPositionMessage", "/auv")
+        ]  # fmt: skip
+
+
 def test_missing_meshes_fall_back_to_boxes(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(scene, "asset_bytes", lambda name: None)
     with offline_view() as view:
         VirtualClock().run(view, 0.3)
-        node = view.scene.scene.get_handle_by_name("/auv/model")
+        node = view.scene.scene.get_handle_by_name("/auv/body/model")
         assert type(node).__name__ == "BoxHandle"
         assert view.session.state.t > 0.2  # and the console runs
 
