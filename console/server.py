@@ -50,7 +50,6 @@ from console.session import Session
 from console.view import Audience, SessionView
 from console.wakeups import Wakeups
 from console.workers import Admission, Place, SharedLine, WorkerSeat
-from sim import plant_kernel
 from sim.config import Scenario
 
 TITLE = "AUV · Diver Mission Console"
@@ -106,6 +105,8 @@ def is_connected(client: viser.ClientHandle) -> bool:
 class ConsoleServer:
     def __init__(self, options: ConsoleOptions) -> None:
         self.options = options
+        from sim import plant_kernel  # numba: here, not in the front, which never steps
+
         plant_kernel.load()  # before serving: the first tab's build would wait for it
         self.share_requests_refused = 0
         self.ghosts_freed = 0  # sessions or places in line found with their client gone

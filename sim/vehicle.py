@@ -13,11 +13,12 @@ compensates the nominal g.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from sim.frames import skew
 from sim.params import PlantCoefficients, VehicleParams
-from sim.plant_kernel import rk4_kernel
 
 
 def coriolis_matrix(vp: VehicleParams, nu_r: np.ndarray) -> np.ndarray:
@@ -125,10 +126,19 @@ def rk4_step(
 ) -> np.ndarray:
     """One classical Runge-Kutta step of `derivative` with tau and V_c held; the quaternion is
     renormalised so that R_nb stays in SO(3). Compiled: `sim.plant_kernel` with B = 1."""
-    x1 = rk4_kernel(
+    x1 = _compiled_rk4()(
         x.reshape(13, 1), tau.reshape(6, 1), current_n.reshape(3, 1), np.array([dt]), *pc.columns
     )
     return x1.reshape(13)
+
+
+@functools.cache
+def _compiled_rk4():
+    """sim.plant_kernel's kernel, imported by the first step: numba's import (0.2 s, 63 MB)
+    is spared to a process that never steps, such as the console's front."""
+    from sim.plant_kernel import rk4_kernel
+
+    return rk4_kernel
 
 
 def allocate(vp: VehicleParams, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:

@@ -123,3 +123,17 @@ def test_a_sigterm_as_soon_as_the_port_answers_still_stops_cleanly() -> None:
     finally:
         if process.poll() is None:
             process.kill()
+
+
+def test_the_front_does_not_load_numba_and_a_first_step_does() -> None:
+    """The front's modules never step the plant, so they spare numba (63 MB a process);
+    the first step loads the compiled kernel (sim.plant_kernel)."""
+    code = (
+        "import sys; import console.app; front = 'numba' in sys.modules\n"
+        "from sim import loop; from sim.config import preset; p = preset('paper').params\n"
+        "loop.step(loop.init_state(p), None, p); print(front, 'numba' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=TIMEOUT_S, check=True
+    )
+    assert out.stdout.split() == ["False", "True"]
