@@ -101,8 +101,9 @@ def _derivative(x, tau, cur, m, m_inv, dl, dq, nw, arm, b, out):
 
 
 def load() -> None:
-    """Compile the kernel, or load it from the cache, now (1.6 s, or 0.36 s, on the 2-core
-    reference machine): a server does this before it serves, not in a tab's first step."""
+    """Compile the kernel, or load it from the cache, now (1.5 s, or 0.23 s, on the 2-core
+    reference machine: bench/bench_batch.py --cold): a server does this before it serves,
+    not in a tab's first step."""
     x = np.zeros((13, 1))
     x[3] = 1.0
     one = np.ones((6, 1))
