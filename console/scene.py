@@ -6,7 +6,7 @@ Node tree (every pose in {N} unless nested):
 |-------------------------|----------------------------------------------------------|
 | /seabed                 | seabed grid at SEABED_DEPTH_M; water-coloured fog         |
 | /auv                    | at the AUV without turning: its label, the range ring     |
-| /auv/body               | body frame {B} with its axes; /auv/body/model the BlueROV2 |
+| /auv/body               | body frame {B} with its axes; /auv/body/model the ROV     |
 | /diver                  | the true diver, turned along its velocity                 |
 | /diver_hat              | the estimated diver: marker, 3-sigma ellipsoid, the path |
 | /p_d, /p_d_site         | p_d(gamma) and p_d(gamma_d) (or the R2 goal)              |

@@ -1,7 +1,7 @@
 """The plant's RK4 step, eq. (9)-(10) plus g(eta), compiled (numba): one loop over B runs.
 
 Both engines step the plant here: the scalar loop (`sim.vehicle.rk4_step`, B = 1, where it
-takes 4 us against 27 us in Python floats, 13 % of a step) and the batch engine (`sim.batch`).
+takes 5 µs against 27 µs in Python floats, 13 % of a step) and the batch engine (`sim.batch`).
 `sim.vehicle.derivative` is the same model in Python floats, in the same order of
 operations: tests/test_vehicle.py checks that an RK4 step on it gives the kernel's bits.
 """
@@ -41,7 +41,7 @@ def rk4_kernel(x, tau, current, dt, m, m_inv, d_lin, d_quad, net, arm):
     """x (13, B) after one classical RK4 step dt (B,) of each run, with tau (6, B) and V_c
     (3, B) held; the quaternion renormalised so that R_nb stays in SO(3). Plant
     coefficients as `columns` gives them."""
-    x1 = np.empty_like(x)
+    x1 = np.empty(x.shape)  # float64 whatever x holds
     k = np.empty((4, 13))  # k1..k4 of one run
     xs = np.empty(13)  # where the next derivative is taken
     for b in range(x.shape[1]):

@@ -1,8 +1,11 @@
 """The workshop image's own install and start-up steps, without a Docker engine.
 
 The Dockerfile's RUN pip line installs the repository (as .dockerignore filters it) into a
-fresh virtualenv, its CMD starts the console (on loopback instead of 0.0.0.0), and its
-HEALTHCHECK command must then succeed.
+new virtualenv, its CMD starts the console (on loopback instead of 0.0.0.0), and its
+HEALTHCHECK command must then succeed. The virtualenv finds the dependencies in this
+suite's own install (pip still checks them against the pins): every module of the package
+must import there and load nothing from it that pyproject.toml does not declare, directly
+or through a dependency.
 """
 
 import json
@@ -56,6 +59,69 @@ def site_packages(env_dir: Path) -> Path:
     return next((env_dir / "lib").glob("python3*/site-packages"))
 
 
+IMPORT_EVERYTHING = """
+import importlib, json, pkgutil, sys, sysconfig
+from importlib import metadata
+import console, sim
+for package in (console, sim):
+    for module in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
+        importlib.import_module(module.name)
+suite = sys.argv[1]
+files = [getattr(m, "__file__", None) or "" for m in list(sys.modules.values())]
+# the top-level name a file is installed under (scipy/..., yaml/..., _cffi_backend.so)
+tops = {f[len(suite):].lstrip("/").split("/")[0].split(".")[0] for f in files
+        if f.startswith(suite)}
+owners = metadata.packages_distributions()
+print(json.dumps(sorted({d for top in tops for d in owners.get(top, [top])})))
+"""
+
+
+def runtime_closure(requires: list[str]) -> set[str]:
+    """The distributions that requirements `requires` need at run time: without extras (but
+    with those a requirement asks for), transitively, by canonical name."""
+    from importlib import metadata
+
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    needed: set = set()
+    todo = [(None, frozenset())]
+    while todo:
+        dist, extras = todo.pop()
+        key = canonicalize_name(dist) if dist else None
+        if (key, extras) in needed:
+            continue
+        needed |= {key, (key, extras)}
+        for line in (metadata.requires(dist) if dist else requires) or []:
+            req = Requirement(line)
+            if req.marker is None or any(req.marker.evaluate({"extra": e}) for e in {"", *extras}):
+                todo.append((req.name, frozenset(req.extras)))
+    return {n for n in needed if isinstance(n, str)}
+
+
+def installed_requires(env_dir: Path) -> list[str]:
+    """The requirements of the package as installed in `env_dir` (not this suite's copy)."""
+    from importlib import metadata
+
+    (info,) = site_packages(env_dir).glob("auv_diver_console-*.dist-info")
+    return metadata.Distribution.at(info).requires or []
+
+
+def imports_only_declared_dependencies(python: Path, cwd: Path, env: dict) -> None:
+    """Every module of console and sim imports in the new environment, and what they load
+    from the suite's own install belongs to the package's run-time dependencies."""
+    out = subprocess.run(
+        [python, "-c", IMPORT_EVERYTHING, sysconfig.get_path("purelib")],
+        cwd=cwd, env=env, capture_output=True, text=True, check=True, timeout=120,
+    ).stdout  # fmt: skip
+    from packaging.utils import canonicalize_name
+
+    used = {canonicalize_name(d) for d in json.loads(out)}
+    declared = runtime_closure(installed_requires(python.parent.parent))
+    assert used, "nothing loaded from the dependencies"
+    assert used <= declared, f"imported but not declared in pyproject.toml: {used - declared}"
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -81,8 +147,9 @@ def test_image_install_and_start_up_steps_in_a_fresh_virtualenv(tmp_path):
     venv.create(env_dir, with_pip=True)
     bin_dir = env_dir / "bin"
     # The dependencies are found where this suite's own install put them (a path line, so
-    # pip checks them against the pins but installs only the package): the install itself
-    # is proven by every fresh machine's set-up, and reinstalling them was 40 s of CPU.
+    # pip checks them against the pins but installs only the package; reinstalling them was
+    # 40 s of CPU): `imports_only_declared_dependencies` checks that the package needs
+    # nothing else from there, such as a test-only package.
     (site_packages(env_dir) / "suite_dependencies.pth").write_text(sysconfig.get_path("purelib"))
     env = {
         **os.environ,
@@ -103,6 +170,7 @@ def test_image_install_and_start_up_steps_in_a_fresh_virtualenv(tmp_path):
         cwd=tmp_path, env=env, capture_output=True, text=True, check=True,
     ).stdout.split()  # fmt: skip
     assert all(Path(f).is_relative_to(site_packages(env_dir)) for f in where), where
+    imports_only_declared_dependencies(bin_dir / "python", tmp_path, env)
 
     port = free_port()
     cmd = json.loads(found["CMD"][0])
