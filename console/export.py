@@ -71,8 +71,9 @@ def _record(snapshot: SessionSnapshot) -> RunRecord:
     events = [RunEvent(e.t, e.kind, e.text) for e in snapshot.events]
     figures = metrics(snapshot.log, snapshot.params) if snapshot.log.n else None
     return RunRecord(
-        snapshot.log, snapshot.params, snapshot.scenario_name, snapshot.fixes, events, figures
-    )
+        snapshot.log, snapshot.params, snapshot.scenario_name, snapshot.fixes, events, figures,
+        snapshot.param_changes,
+    )  # fmt: skip
 
 
 def _html(snapshot: SessionSnapshot) -> bytes:
@@ -82,7 +83,10 @@ def _html(snapshot: SessionSnapshot) -> bytes:
     first = int(np.searchsorted(log.column("t"), start))
     recent = Log(log.rows()[first:], log.max_rows, log.n - first)
     fixes = tuple(fix for fix in snapshot.fixes if fix[0] >= start)
-    record = RunRecord(recent, snapshot.params, snapshot.scenario_name, fixes)
+    record = RunRecord(
+        recent, snapshot.params, snapshot.scenario_name, fixes,
+        param_changes=snapshot.param_changes,
+    )  # fmt: skip
     return html_text(record).encode()
 
 

@@ -87,6 +87,7 @@ class SessionSnapshot:
     events: tuple[Event, ...]
     scenario_name: str
     fixes: tuple[tuple[float, np.ndarray], ...] = ()  # (t, USBL fix in {N})
+    param_changes: tuple[tuple[float, SimParams], ...] = ()  # (t, params for rows after t)
 
 
 @dataclass(frozen=True)
@@ -350,8 +351,9 @@ class Session:
     def _snapshot(self) -> SessionSnapshot:
         log = Log(self.log.rows().copy(), self.log.max_rows, self.log.n)
         return SessionSnapshot(
-            log, self.params, tuple(self.events), self.scenario.name, tuple(self.fix_history)
-        )
+            log, self.params, tuple(self.events), self.scenario.name, tuple(self.fix_history),
+            tuple(self.param_history),
+        )  # fmt: skip
 
 
 def describe(command: cmd.Command, state: SimState) -> tuple[str, str, str]:

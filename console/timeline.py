@@ -25,6 +25,7 @@ from console.replay import LoggedMoment, fixes_until, log_until
 from console.session import Pause, Resume, Session
 from sim.log import INDEX, Log
 from sim.params import SimParams
+from sim.recording import params_at
 
 RATES = (0.5, 1.0, 2.0, 5.0, 10.0)  # playback rates offered, sim s per wall s
 EVENT_KINDS = frozenset({"mode", "retask", "alarm"})  # what "previous/next event" jumps to
@@ -54,14 +55,9 @@ class History:
     def _param_list(self) -> list[tuple[float, SimParams]]:
         return list(self.param_changes) or [(-math.inf, self.params)]
 
-    @cached_property
-    def _param_times(self) -> list[float]:
-        return [t for t, _ in self._param_list]
-
     def params_at(self, t: float) -> SimParams:
         """The settings a row logged at `t` was run with (the earliest kept before them)."""
-        i = bisect.bisect_left(self._param_times, t) - 1
-        return self._param_list[max(i, 0)][1]
+        return params_at(self._param_list, t)
 
     @cached_property
     def fixes(self) -> list[tuple[float, np.ndarray]]:

@@ -2,8 +2,10 @@
 `run.csv` (`sim.log`), as the `RunRecord` it was written from.
 
 From an MCAP file: the log from the /signals/<group> channels (every run.csv column), the
-params from the params.json attachment, the USBL fixes from /scene/fixes (the newest
-sphere of each update is the fix delivered then) and the events from /log. A run.csv
+params from the params.json attachment and their changes from /params (a recording made
+before /params existed has none: its params.json holds for every row), the USBL fixes from
+/scene/fixes (the newest sphere of each update is the fix delivered then) and the events
+from /log. A run.csv
 holds the log only: its events are the mode changes in it, drawn with `params`.
 
 Anything else (another format, other channels or columns, a cut-off file) raises
@@ -25,7 +27,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from sim.config import ConfigError, validate
 from sim.log import COLUMNS, INDEX, MAX_LOG_ROWS, UNITS, Log
 from sim.params import SimParams
-from sim.recording import GROUPS, RunEvent, RunRecord, mode_events
+from sim.recording import GROUPS, PARAMS_TOPIC, RunEvent, RunRecord, mode_events
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 SIGNAL_TOPICS = {f"/signals/{group}": group for group in GROUPS}
@@ -97,11 +99,15 @@ def _read_mcap(reader, name: str) -> RunRecord:
     signals = _Signals(rows["vehicle"], name)
     fixes: list[tuple[float, np.ndarray]] = []
     events: list[RunEvent] = []
+    changes: list[tuple[float, SimParams]] = []
     protobuf = DecoderFactory()
-    topics = [*SIGNAL_TOPICS, FIXES_TOPIC, EVENTS_TOPIC]
+    topics = [*SIGNAL_TOPICS, FIXES_TOPIC, EVENTS_TOPIC, PARAMS_TOPIC]
     for schema, channel, message in reader.iter_messages(topics=topics):
         if channel.topic in SIGNAL_TOPICS:
             signals.add(SIGNAL_TOPICS[channel.topic], message.data)
+            continue
+        if channel.topic == PARAMS_TOPIC:
+            changes.append(_params_change(message.data, name))
             continue
         decoded = protobuf.decoder_for(channel.message_encoding, schema)(message.data)
         t = message.log_time / 1e9
@@ -111,7 +117,22 @@ def _read_mcap(reader, name: str) -> RunRecord:
             p = decoded.entities[0].spheres[-1].pose.position
             fixes.append((t, np.array([p.x, p.y, p.z])))
     log = _checked_log(signals.data, name)
-    return RunRecord(log, params, name, fixes, sorted(events, key=lambda e: e.t))
+    events.sort(key=lambda e: e.t)
+    return RunRecord(log, params, name, fixes, events, param_changes=sorted(changes, key=_time))
+
+
+def _time(change: tuple[float, SimParams]) -> float:
+    return change[0]
+
+
+def _params_change(data: bytes, name: str) -> tuple[float, SimParams]:
+    """(t, params) of one /params message."""
+    message = json.loads(data)
+    t = float(message["t"])
+    try:
+        return t, validate(message["params"], f"{name}: /params at t = {t:g} s")
+    except ConfigError as error:
+        raise RecordingError(f"{name}: /params at t = {t:g} s is not valid: {error}") from None
 
 
 def _mcap_params(reader, name: str) -> SimParams:

@@ -15,10 +15,13 @@ Everything is stamped with simulation time: log_time = t (ns from t = 0).
 | /signals/<group>   | JSON with a JSON schema | the run.csv columns, one channel per group      |
 | /signals/errors    | JSON with a JSON schema | the error norms of the paper's Fig. 7           |
 | /log               | foxglove.Log            | modes, gestures, parameter changes, alarms      |
+| /params            | JSON with a JSON schema | the settings from t on: the run's, each change's |
 
 Each topic's latest message describes its part of the scene completely, so a player that
 seeks shows the right scene from the last message of each topic.
-Metadata records "scenario" and "metrics"; attachments params.json and metrics.json.
+Metadata records "scenario" and "metrics"; attachments params.json (the settings at the
+end) and metrics.json. The path, the site and the range error of each row are drawn with
+the settings that row was run with (`params_at`), as the console's replay draws them.
 The 3-sigma ellipsoid is axis-aligned from the logged per-axis variances: the tracker's
 position covariance is diagonal (diagonal P0 and R, per-axis Q; eq. 3-8), so it is exact.
 """
@@ -138,6 +141,23 @@ class RunRecord:
     fixes: Sequence[tuple[float, np.ndarray]] = ()  # (t, fix in {N})
     events: Sequence[RunEvent] = ()
     metrics: dict[str, float] | None = None
+    # (t, params for the rows logged after t), the run's start first; empty: `params` all along
+    param_changes: Sequence[tuple[float, SimParams]] = ()
+
+    def changes(self) -> list[tuple[float, SimParams]]:
+        return list(self.param_changes) or [(-math.inf, self.params)]
+
+
+def params_at(changes: Sequence[tuple[float, SimParams]], t: float) -> SimParams:
+    """The settings a row logged at `t` was run with: those of the last change before `t`
+    (the earliest kept, for a row before every change)."""
+    return params_of_rows(changes, np.array([t]))[0]
+
+
+def params_of_rows(changes: Sequence[tuple[float, SimParams]], t: np.ndarray) -> list[SimParams]:
+    """`params_at` of each time in `t`."""
+    which = np.searchsorted([c[0] for c in changes], t, side="left") - 1
+    return [changes[i][1] for i in np.maximum(which, 0).tolist()]
 
 
 def ns(t: float) -> int:
@@ -176,8 +196,9 @@ def write_mcap(target: Path | io.BytesIO, record: RunRecord) -> None:
         _write_transforms(context, record.log)
         _write_scene(context, record)
         _write_signals(context, record.log)
-        _write_errors(context, record.log, record.params)
+        _write_errors(context, record)
         _write_events(context, record.events)
+        _write_params(context, record)
 
 
 def _write_metadata(writer: foxglove.MCAPWriter, record: RunRecord) -> None:
@@ -378,11 +399,9 @@ def _write_scene(context: foxglove.Context, record: RunRecord) -> None:
         ),
         log_time=0,
     )
-    rows = record.log.rows()
-    for row in rows[scene_rows(record.log)]:
-        guidance.log(
-            SceneUpdate(entities=[_guidance(row, record.params)]), log_time=ns(float(row[0]))
-        )
+    rows = record.log.rows()[scene_rows(record.log)]
+    for row, params in zip(rows, params_of_rows(record.changes(), rows[:, 0]), strict=True):
+        guidance.log(SceneUpdate(entities=[_guidance(row, params)]), log_time=ns(float(row[0])))
     shown, first = list(record.fixes), 0
     for i, (t, _) in enumerate(shown):
         while shown[first][0] <= t - FIXES_SHOWN_S:
@@ -431,17 +450,22 @@ def _write_signals(context: foxglove.Context, log: signal_log.Log) -> None:
             channel.log(message, log_time=time)
 
 
-def error_signals(log: signal_log.Log, params: SimParams) -> dict[str, np.ndarray]:
-    """The error norms of the paper's Fig. 7 (as in report.png), one array per name."""
+def error_signals(
+    log: signal_log.Log, changes: Sequence[tuple[float, SimParams]]
+) -> dict[str, np.ndarray]:
+    """The error norms of the paper's Fig. 7 (as in report.png), one array per name; r_safe
+    and the site of each row are those it was run with (`params_at` of `changes`)."""
 
     def norm(a: str, b: str) -> np.ndarray:
         cols = lambda prefix: log.columns(*(prefix + axis for axis in "xyz"))  # noqa: E731
         return np.linalg.norm(cols(a) - cols(b), axis=1)
 
-    site = params.site
-    bearing = np.arctan2(site[1] - log.column("y"), site[0] - log.column("x"))
+    row_params = params_of_rows(changes, log.column("t"))
+    site = np.array([p.site for p in row_params]).reshape(-1, 3)
+    r_safe = np.array([p.guidance.r_safe for p in row_params])
+    bearing = np.arctan2(site[:, 1] - log.column("y"), site[:, 0] - log.column("x"))
     return {
-        "range_error": log.column("range") - params.guidance.r_safe,
+        "range_error": log.column("range") - r_safe,
         "e_p_norm": np.linalg.norm(log.columns("e_p_x", "e_p_y", "e_p_z"), axis=1),
         "diver_position_error": norm("diver_hat_", "diver_"),
         "diver_velocity_error": norm("diver_hat_v", "diver_v"),
@@ -462,7 +486,7 @@ ERROR_UNITS = {
 }
 
 
-def _write_errors(context: foxglove.Context, log: signal_log.Log, params: SimParams) -> None:
+def _write_errors(context: foxglove.Context, record: RunRecord) -> None:
     schema = {
         "title": "auv_sim.errors",
         "type": "object",
@@ -471,7 +495,8 @@ def _write_errors(context: foxglove.Context, log: signal_log.Log, params: SimPar
         "required": ["t", *ERROR_UNITS],
     }
     channel = foxglove.Channel("/signals/errors", schema=schema, context=context)
-    errors = error_signals(log, params)
+    log = record.log
+    errors = error_signals(log, record.changes())
     table = np.column_stack([log.column("t"), *(errors[k] for k in ERROR_UNITS)])
     for row in table.tolist():
         message = {"t": row[0]} | {
@@ -489,3 +514,24 @@ def _write_events(context: foxglove.Context, events: Iterable[RunEvent]) -> None
             Log(timestamp=stamp, level=level, message=event.text, name=event.kind),
             log_time=ns(event.t),
         )
+
+
+PARAMS_TOPIC = "/params"
+PARAMS_SCHEMA = {
+    "title": "auv_sim.params",
+    "type": "object",
+    "properties": {
+        "t": {"type": "number", "description": "s; the settings of the rows after it"},
+        "params": {"type": "object", "description": "a scenario file's [params] table"},
+    },
+    "required": ["t", "params"],
+}
+
+
+def _write_params(context: foxglove.Context, record: RunRecord) -> None:
+    """The settings from the start (t = 0), then at each change."""
+    channel = foxglove.Channel(PARAMS_TOPIC, schema=PARAMS_SCHEMA, context=context)
+    for t, params in record.changes():
+        t = max(t, 0.0)
+        message = {"t": t, "params": json.loads(json.dumps(to_dict(params), default=str))}
+        channel.log(message, log_time=ns(t))

@@ -14,12 +14,13 @@ from scipy.spatial.transform import Rotation
 
 import console.export
 from console.export import export
-from console.session import Session, SessionSnapshot, SetSpeed, Snapshot
+from console.session import ChangeParams, Session, SessionSnapshot, SetSpeed, Snapshot
 from sim import commands as cmd
 from sim.cli import main
 from sim.commands import Gesture
 from sim.config import preset, with_changes
 from sim.log import COLUMNS, Log
+from sim.playback import read_recording
 from sim.recording import RunEvent, RunRecord, mcap_bytes, mode_events
 
 SCENE_TOPICS = {"/scene/bodies", "/scene/guidance", "/scene/fixes"}
@@ -28,7 +29,7 @@ SIGNAL_TOPICS = {
     f"/signals/{g}"
     for g in ("vehicle", "diver", "path", "attitude", "current", "thrusters", "modes")
 }
-JSON_TYPES = {"number": (int, float), "null": (type(None),), "string": (str,)}
+JSON_TYPES = {"number": (int, float), "null": (type(None),), "string": (str,), "object": (dict,)}
 
 
 def check_json(message: dict, schema: dict) -> None:
@@ -84,7 +85,9 @@ def recording(run_dir):
 def test_a_200_s_run_has_its_channels_counts_and_time_span(run_dir, recording):
     summary, messages, metadata, attachments = recording
     topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
-    assert set(topics) == SCENE_TOPICS | TF_TOPICS | SIGNAL_TOPICS | {"/signals/errors", "/log"}
+    assert set(topics) == (
+        SCENE_TOPICS | TF_TOPICS | SIGNAL_TOPICS | {"/signals/errors", "/log", "/params"}
+    )
     assert {topics[t] for t in SCENE_TOPICS} == {"foxglove.SceneUpdate"}
     assert {topics[t] for t in TF_TOPICS} == {"foxglove.FrameTransform"}
     assert topics["/log"] == "foxglove.Log"
@@ -255,6 +258,37 @@ def test_a_console_session_downloads_as_mcap():
     assert len(messages["/scene/fixes"]) == len(snapshot.fixes) >= 5
     assert len(messages["/signals/vehicle"]) == snapshot.log.n > 50
     assert metadata["scenario"]["name"] == "paper" and "metrics.json" in attachments
+
+
+def test_a_recording_draws_each_row_with_the_settings_it_was_run_with() -> None:
+    """r_safe 4 m, then 7 m from t = 3 s: /params holds both, the path and the range error
+    of each row use its own, and the console reads the changes back for its replay."""
+    session = Session(preset("paper"))
+    session.submit(SetSpeed(10.0))
+    for _ in range(6):  # 3 s
+        session.advance(0.05)
+    changed_at = session.state.t
+    session.submit(ChangeParams({"guidance.r_safe": 7.0}))
+    for _ in range(6):
+        session.advance(0.05)
+    request = Snapshot()
+    session.submit(request)
+    session.advance(0.0)
+    _, content = export(request.reply.result(), "mcap")
+    _, messages, _, attachments = read_all(io.BytesIO(content))
+    changes = [(t / 1e9, m["params"]["guidance"]["r_safe"]) for t, m in messages["/params"]]
+    assert changes == [(0.0, 4.0), (pytest.approx(changed_at), 7.0)]
+    assert json.loads(attachments["params.json"])["guidance"]["r_safe"] == 7.0  # at the end
+    for t, update in messages["/scene/guidance"]:
+        (circle,) = update.entities[0].lines
+        radius = np.hypot(circle.points[0].x, circle.points[0].y)
+        assert radius == pytest.approx(7.0 if t / 1e9 > changed_at + 1e-9 else 4.0), t
+    ranges = {round(m["t"], 6): m["range"] for _, m in messages["/signals/diver"]}
+    for _, m in messages["/signals/errors"]:
+        r_safe = 7.0 if m["t"] > changed_at + 1e-9 else 4.0
+        assert m["range_error"] == pytest.approx(ranges[round(m["t"], 6)] - r_safe)
+    record = read_recording(content, "run.mcap", preset("paper").params)
+    assert [(t, p.guidance.r_safe) for t, p in record.param_changes] == changes
 
 
 def test_the_console_replay_page_covers_the_last_ten_minutes(monkeypatch) -> None:

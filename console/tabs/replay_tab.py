@@ -138,7 +138,9 @@ class ReplayTab(Tab):
             self.open_result.content = _note(f"{record}. Nothing changed.", False)
             return
         shown = html.escape(name)
-        history = History(record.log, record.params, record.fixes, record.events, name)
+        history = History(
+            record.log, record.params, record.fixes, record.events, name, record.param_changes
+        )
         self.timeline.request(lambda timeline: timeline.open(history))
         first, last = history.span
         self.open_result.content = _note(
