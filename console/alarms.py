@@ -15,7 +15,7 @@ from enum import StrEnum
 from typing import Protocol
 
 from sim.guidance import path_axes
-from sim.params import SimParams
+from sim.params import Localisation, SimParams
 
 
 class Alarm(StrEnum):
@@ -51,6 +51,13 @@ class Readings(Protocol):
     def reacquired_age(self) -> float: ...  # s since the tracker last re-acquired (inf: never)
 
 
+# what a "fix" is, by the way the AUV locates the diver
+FIX_NAMES = {
+    Localisation.USBL: "USBL fix",
+    Localisation.LBL: "LBL fix",
+    Localisation.RANGE_ONLY: "modem range",
+    Localisation.VISUAL: "camera sighting",
+}
 REACQUIRED_SHOWN_S = 2.0  # sim s a re-acquisition stays an active condition
 RAISE_AFTER_S = {Alarm.SATURATION: 1.0}  # sim s a condition must hold before it is raised
 
@@ -64,20 +71,31 @@ def active_conditions(o: Readings | None, params: SimParams, fault: str | None) 
         return active
     g = params.guidance
     if o.fix_age > g.alarm_contact_lost_s:
-        active[Alarm.CONTACT_LOST] = f"no USBL fix for {o.fix_age:.1f} s"
+        fix = FIX_NAMES[params.sensors.localisation]
+        active[Alarm.CONTACT_LOST] = f"no {fix} for {o.fix_age:.1f} s"
     if o.reacquired_age <= REACQUIRED_SHOWN_S:
         active[Alarm.REACQUIRED] = (
             f"the tracker restarted on a run of gated fixes {o.reacquired_age:.1f} s ago"
         )
     too_close = g.r_safe - g.alarm_close_margin
     if o.range < too_close:
-        active[Alarm.TOO_CLOSE] = f"range {o.range:.2f} m < {too_close:.2f} m"
+        active[Alarm.TOO_CLOSE] = "range {} m < {} m".format(*_told_apart(o.range, too_close))
     too_far = max(path_axes(g)) + g.alarm_far_m  # beyond the path's farthest point
     if o.range > too_far:
-        active[Alarm.TOO_FAR] = f"range {o.range:.2f} m > {too_far:.2f} m"
+        active[Alarm.TOO_FAR] = "range {} m > {} m".format(*_told_apart(o.range, too_far))
     if o.saturation > 1.0:
         active[Alarm.SATURATION] = f"thrust demand {100 * o.saturation:.0f} % of the limit"
     return active
+
+
+def _told_apart(a: float, b: float) -> tuple[str, str]:
+    """a and b with 2 decimals, or as many more (up to 4) as it takes for them to differ:
+    "range 2.996 m < 3.000 m", not "3.00 m < 3.00 m"."""
+    for digits in (2, 3, 4):
+        shown = f"{a:.{digits}f}", f"{b:.{digits}f}"
+        if shown[0] != shown[1]:
+            break
+    return shown
 
 
 class AlarmMonitor:

@@ -38,6 +38,19 @@ def test_each_condition_follows_its_threshold() -> None:
     assert set(active_conditions(None, params, "boom")) == {Alarm.FAULT}
 
 
+def test_the_details_name_the_localisation_and_tell_the_numbers_apart() -> None:
+    params = preset("paper").params
+    g = params.guidance
+    threshold = g.r_safe - g.alarm_close_margin
+    just_under = Readings(range=threshold - 0.004, fix_age=0.0, saturation=0.5)
+    detail = active_conditions(just_under, params, None)[Alarm.TOO_CLOSE]
+    assert detail == f"range {threshold - 0.004:.3f} m < {threshold:.3f} m"
+    lost = Readings(range=g.r_safe, fix_age=g.alarm_contact_lost_s + 1.0, saturation=0.5)
+    for localisation, words in (("usbl", "no USBL fix"), ("visual", "no camera sighting")):
+        p = with_changes(params, {"sensors.localisation": localisation})
+        assert active_conditions(lost, p, None)[Alarm.CONTACT_LOST].startswith(words)
+
+
 def test_too_far_on_an_ellipse_is_beyond_its_farthest_point() -> None:
     ellipse = {"guidance.path_shape": "ellipse", "guidance.ellipse_axes": [20.0, 4.0]}
     params = with_changes(preset("paper").params, ellipse)
