@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import functools
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any
@@ -69,6 +69,7 @@ class Controls:
         self.params = params  # the session's current params (read only)
         self.tell = tell  # the operator is told of a typed value not taken as typed
         self.param_handles: dict[str, viser.GuiInputHandle] = {}
+        self.shown_as: dict[str, dict[str, str]] = {}  # a dropdown's value -> the name shown
         self.vectors: dict[str, VectorControl] = {}
         self.lock = threading.RLock()  # callbacks may write values that run callbacks
         self.writing = threading.local()  # .active: this thread is putting a value back
@@ -91,20 +92,36 @@ class Controls:
             self.on_update(handle, self._param_callback(spec, handle))
             self.param_handles[spec.path] = handle
 
-    def param_choice(self, label: str, path: str, options: tuple[str, ...], hint: str) -> None:
-        """A dropdown of an enum field's values."""
+    def param_choice(
+        self,
+        label: str,
+        path: str,
+        options: tuple[str, ...],
+        hint: str,
+        names: Mapping[str, str] | None = None,
+    ) -> None:
+        """A dropdown of an enum field's values, each shown by its name in `names` if it has
+        one there (a scenario file's value otherwise)."""
+        shown = {value: (names or {}).get(value, value) for value in options}
+        value_of = {name: value for value, name in shown.items()}
+        self.shown_as[path] = shown
         handle = self.gui.add_dropdown(
-            label, options, initial_value=param_value(self.params(), path), hint=hint
+            label, tuple(shown.values()), initial_value=self.shown(path, self.params()), hint=hint
         )
 
         def on_update() -> None:
-            if handle.value in options:
-                self.submit(ChangeParams({path: handle.value}))
+            if handle.value in value_of:
+                self.submit(ChangeParams({path: value_of[handle.value]}))
             else:
-                self.put_back(handle, param_value(self.params(), path))
+                self.put_back(handle, self.shown(path, self.params()))
 
         self.on_update(handle, on_update)
         self.param_handles[path] = handle
+
+    def shown(self, path: str, params: SimParams) -> object:
+        """What the input of `path` shows for `params`: its value, or that value's name."""
+        value = param_value(params, path)
+        return self.shown_as.get(path, {}).get(value, value)
 
     def vector(
         self,
@@ -230,7 +247,7 @@ class Controls:
     def sync(self, params: SimParams) -> None:
         """Show `params` in every param input and vector."""
         for path, handle in self.param_handles.items():
-            self.put_back(handle, param_value(params, path))
+            self.put_back(handle, self.shown(path, params))
         for vector in self.vectors.values():
             vector.last[:] = vector.spec.from_ned(vector.source(params))
             for handle, value in zip(vector.handles, vector.last, strict=True):

@@ -17,6 +17,7 @@ from console.alarms import Alarm
 from console.replay import LoggedMoment
 from console.session import Event, Session
 from console.timeline import Replay, TimedEvent
+from console.tuning import LOCALISATION_NAMES
 from sim.loop import Outputs
 from sim.params import HeadingMode, Localisation, PositionMode
 
@@ -104,7 +105,7 @@ def _status(
         ("thrust demand", f"{100 * o.saturation:.0f} %" if o else "—"),
     ]
     if o is not None and o.params.sensors.localisation is not Localisation.USBL:
-        cells.append(("locating by", o.params.sensors.localisation.value.replace("_", " ")))
+        cells.append(("locating by", LOCALISATION_NAMES[o.params.sensors.localisation]))
     if o is not None and o.poor_geometry:
         cells.append(("range geometry", "poor: orbit the diver"))
         flagged.add("range geometry")

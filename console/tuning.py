@@ -146,6 +146,7 @@ USBL_SLIDERS = (
 )
 USBL_MODELS = tuple(model.value for model in UsblModel)
 LOCALISATIONS = tuple(means.value for means in Localisation)
+LOCALISATION_NAMES = {"usbl": "USBL", "lbl": "LBL", "range_only": "range only", "visual": "camera"}
 LOCALISATION_SLIDERS = (
     _slider("sensors.lbl.sigma_range_m", "LBL range σ [m]", 0.01, "per transponder", hi=2.0),
     _slider("sensors.range_only.sigma_m", "Modem range σ [m]", 0.01, "range-only", hi=2.0),

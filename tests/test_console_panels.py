@@ -37,14 +37,14 @@ from console.export import export
 from console.panels import PAUSED_OPTIONS, RUN_OPTIONS, SPEEDS
 from console.plots import PLOT_WINDOW_S, PLOTS, plotted
 from console.scheduler import Scheduler
-from console.session import SessionCommand, Snapshot
+from console.session import Reset, SessionCommand, Snapshot
 from console.tabs.mission import GESTURE_BUTTONS
 from console.view import Audience, SessionView
 from sim import commands as cmd
 from sim.commands import Gesture
-from sim.config import PRESETS, load_file, load_text
+from sim.config import PRESETS, load_file, load_text, preset
 from sim.log import COLUMNS
-from sim.params import HeadingMode, PositionMode, UsblModel
+from sim.params import HeadingMode, Localisation, PositionMode, UsblModel
 
 
 @pytest.fixture
@@ -158,6 +158,20 @@ def test_radius_model_noise_and_sensor_model(view: SessionView, clock: VirtualCl
     assert (p.guidance.r_safe, p.sensors.sigma_xyz, p.sensors.dropout_prob) == (6.5, 1.2, 0.3)
     assert (p.model_error, p.sensors.usbl_model) == (0.25, UsblModel.REALISTIC)
     assert view.scene.path.scale == (6.5, 6.5, 1.0)  # the drawn path follows r_safe
+
+
+def test_the_localisation_is_chosen_by_its_name(view: SessionView, clock: VirtualClock) -> None:
+    choice = view.panel.param_handles["sensors.localisation"]
+    assert choice.options == ("USBL", "LBL", "range only", "camera") and choice.value == "USBL"
+    choice.value = "range only"
+    clock.run(view, 0.3)
+    assert view.session.params.sensors.localisation is Localisation.RANGE_ONLY
+    choice.value = "range_only"  # the scenario file's word is not an option: put back
+    clock.run(view, 0.1)
+    assert choice.value == "range only"
+    view.session.submit(Reset(preset("paper")))  # another scenario: its USBL, by its name
+    clock.run(view, 0.3)
+    assert choice.value == "USBL"
 
 
 def test_unknown_choices_are_put_back(view: SessionView, clock: VirtualClock) -> None:

@@ -9,6 +9,7 @@ from console.session import ChangeParams
 from console.tabs import Tab, TabContext
 from console.tuning import (
     CURRENT,
+    LOCALISATION_NAMES,
     LOCALISATION_SLIDERS,
     LOCALISATIONS,
     MODEL_SLIDERS,
@@ -45,9 +46,10 @@ class WorldTab(Tab):
                 "Locate the diver by",
                 "sensors.localisation",
                 LOCALISATIONS,
-                "usbl: the AUV's USBL (above); lbl: seabed transponders; range_only: the "
-                "modem's range (orbit the diver to observe it); visual: the AUV's camera "
+                "USBL: the AUV's USBL (above); LBL: seabed transponders; range only: the "
+                "modem's range (orbit the diver to observe it); camera: the AUV's camera "
                 "(face the diver to keep it in view). Figures: docs/sensors.md",
+                LOCALISATION_NAMES,
             )
             controls.param_sliders(LOCALISATION_SLIDERS)
         with gui.add_folder("Vehicle model"):
