@@ -126,6 +126,7 @@ class Session:
         self.speed = 1.0
         self.paused = False
         self.n_events = 0  # events ever logged (the deque keeps the latest)
+        self.events_not_kept = 0  # this run's events pushed out of the deque
         self.n_applied = 0  # commands applied so far
         self.events: deque[Event] = deque(maxlen=EVENTS_KEPT)
         self._queue: queue.Queue[SessionCommand] = queue.Queue(MAX_PENDING)
@@ -260,6 +261,7 @@ class Session:
         if key and self.events and self.events[-1].key == key:
             self.events[-1] = event
             return
+        self.events_not_kept += len(self.events) == self.events.maxlen
         self.events.append(event)
         self.n_events += 1
 
@@ -323,6 +325,7 @@ class Session:
         elif isinstance(command, Reset):
             self._start(command.scenario or replace(self.scenario, params=self.params))
             self.events.clear()  # the event log, like the data log, covers this run only
+            self.events_not_kept = 0
             self._log("session", f"reset: scenario {self.scenario.name}")
 
     def _apply_sim_command(self, command: cmd.Command) -> None:

@@ -15,13 +15,13 @@ import numpy as np
 from console import scene
 from console.alarms import Alarm
 from console.replay import LoggedMoment
-from console.session import Event, Session
+from console.session import EVENTS_KEPT, Event, Session
 from console.timeline import Replay, TimedEvent
 from console.tuning import LOCALISATION_NAMES
 from sim.loop import Outputs
 from sim.params import HeadingMode, Localisation, PositionMode
 
-EVENTS_SHOWN = 100  # the Events tab scrolls; the download has all (up to 500)
+EVENTS_SHOWN = 100  # the Events tab scrolls; the download has all kept (EVENTS_KEPT)
 OK_GREEN, WARN_AMBER, ALARM_RED = "#2fbf71", "#ffb000", "#ff4d4f"
 REPLAY_BLUE = "#5aa9ff"
 ALARM_VALUES = frozenset(a.value for a in Alarm)
@@ -273,7 +273,9 @@ def render_legend() -> str:
     )
 
 
-def render_events(events: list[Event]) -> str:
+def render_events(events: list[Event], in_download: int = 0, not_kept: int = 0) -> str:
+    """`events` newest first, then what is left out: `in_download` older events that only
+    the download holds, and `not_kept` older still that the session no longer keeps."""
     colors = {"alarm": ALARM_RED, "error": ALARM_RED, "clear": OK_GREEN, "retask": "#2bb3c0"}
     rows = "".join(
         f"<div style='display:flex;gap:8px'><span style='color:#8795a1;min-width:56px;"
@@ -281,7 +283,15 @@ def render_events(events: list[Event]) -> str:
         f"<span style='color:{colors.get(e.kind, '#d0d7dd')}'>{html.escape(e.text)}</span></div>"
         for e in reversed(events)
     )
+    left_out = []
+    if in_download:
+        left_out.append(f"{in_download} earlier events: in the download below.")
+    if not_kept:
+        left_out.append(
+            f"{not_kept} events before those are not kept (the latest {EVENTS_KEPT} are)."
+        )
+    notes = "".join(f"<div style='color:#8795a1;margin-top:4px'>{n}</div>" for n in left_out)
     return (
         "<div style='font-family:Inter,Helvetica,sans-serif;font-size:12px;"
-        f"line-height:1.5'>{rows or 'no events yet'}</div>"
+        f"line-height:1.5'>{rows or 'no events yet'}{notes}</div>"
     )

@@ -37,7 +37,8 @@ from console.export import export
 from console.panels import PAUSED_OPTIONS, RUN_OPTIONS, SPEEDS
 from console.plots import PLOT_WINDOW_S, PLOTS, plotted
 from console.scheduler import Scheduler
-from console.session import Reset, SessionCommand, Snapshot
+from console.session import EVENTS_KEPT, Reset, SessionCommand, Snapshot
+from console.status import EVENTS_SHOWN
 from console.tabs.mission import GESTURE_BUTTONS
 from console.view import Audience, SessionView
 from sim import commands as cmd
@@ -735,6 +736,19 @@ def test_the_event_log_names_changes_as_the_ui_does_with_units(
     assert "USBL noise σ = 1.5 m" in log
     assert "current = 0.40 m/s towards 326°" in log
     assert "sensors.sigma_xyz" not in log and "current.v_n" not in log
+
+
+def test_the_event_log_says_what_it_leaves_out(view: SessionView, clock: VirtualClock) -> None:
+    for i in range(EVENTS_KEPT + 100):
+        view.session._log("retask", f"event {i}")
+    clock.run(view, 0.5)
+    log = view.panel.events.log.content
+    assert f"event {EVENTS_KEPT + 99}" in log and f"event {EVENTS_KEPT - 1}" not in log
+    assert f"{EVENTS_KEPT - EVENTS_SHOWN} earlier events: in the download below." in log
+    assert f"100 events before those are not kept (the latest {EVENTS_KEPT} are)." in log
+    view.panel.run_group.value = "Restart"  # a new run's log leaves nothing out
+    clock.run(view, 0.5)
+    assert "not kept" not in view.panel.events.log.content
 
 
 def test_the_slower_parts_are_drawn_on_scene_frames_at_their_own_rates() -> None:

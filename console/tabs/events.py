@@ -25,6 +25,8 @@ class EventsTab(Tab):
         button.on_click(lambda event: self.actions.download("events", event.client))
 
     def refresh(self, session: Session) -> None:
-        events = render_events(list(session.events)[-EVENTS_SHOWN:])
+        kept = list(session.events)
+        shown = kept[-EVENTS_SHOWN:]
+        events = render_events(shown, len(kept) - len(shown), session.events_not_kept)
         if events != self._html:
             self.log.content = self._html = events
