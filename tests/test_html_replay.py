@@ -145,3 +145,36 @@ def test_the_page_shows_the_runs_own_clock(tmp_path):
     finally:
         server.stop()
     assert shown == ["t = 0 s", "t = 1 s", "t = 2 s"]
+
+
+def test_each_frame_draws_the_sensors_its_row_was_run_with() -> None:
+    """A run that switches to the camera at t = 1 s: the page shows the frustum from then
+    on only (it was drawn with the run's last settings throughout)."""
+    import viser
+
+    from console.html_replay import _record_frames
+    from console.scene import SceneView
+    from sim.config import preset, with_changes
+    from sim.recording import RunRecord
+    from sim.runner import run
+
+    usbl = with_changes(preset("paper").params, {"duration": 3.0})
+    camera = with_changes(usbl, {"sensors.localisation": "visual"})
+    log = run(usbl)
+    record = RunRecord(log, camera, "p", param_changes=((0.0, usbl), (1.0, camera)))
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    seen: list[tuple[float, bool]] = []
+    try:
+        scene = SceneView(server.scene, lambda _: None, camera)
+        update_fast = scene.update_fast
+
+        def drawn(moment) -> None:
+            update_fast(moment)
+            seen.append((moment.t, scene.frustum.visible))
+
+        scene.update_fast = drawn
+        clock = server.scene.add_label("/clock", "")
+        _record_frames(scene, clock, server.get_scene_serializer(), record)
+    finally:
+        server.stop()
+    assert seen and all(visible == (t > 1.0) for t, visible in seen), seen
