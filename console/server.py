@@ -57,6 +57,9 @@ PANEL_LABEL = "Mission control"
 DEFAULT_MAX_SESSIONS = 16
 DEFAULT_MAX_WAITING = 32  # tabs in the waiting line; one beyond it is told to come back
 SHARED_ID = -1  # the shared session's key, where a tab's is its client id
+# Each view's drawing phase: its own generator, not the random module's shared state
+# (which a test drawing examples while the server builds a view would see move).
+_PHASES = random.Random()
 MAX_RESTARTS = 3  # rebuilds of a failing view before its viewers are told to reload
 RESTART_WINDOW_S = 60.0  # a view failing longer than this after a rebuild starts a new count
 MAX_PATH_CHARS = 2048  # of an HTTP request's path; longer ones get 414
@@ -232,7 +235,7 @@ class ConsoleServer:
     ) -> SessionView:
         """A session of `scenario` (the console's own by default) and its view."""
         session = Session(scenario or self.options.scenario)
-        return SessionView(session, scene, gui, audience, time.monotonic(), random.random())
+        return SessionView(session, scene, gui, audience, time.monotonic(), _PHASES.random())
 
     def _later(self, job: Callable[..., None], *args: Any) -> None:
         """Run `job(*args)` on the builder thread, after every job queued before it."""
