@@ -21,7 +21,7 @@ from console.camera import initial_camera
 from console.replay import LoggedMoment, fixes_until, log_until
 from console.scene import SceneView
 from sim.config import Scenario
-from sim.recording import RunRecord, params_of_rows, scene_rows
+from sim.recording import RunRecord, scene_rows
 
 SLOW_EVERY = 2  # frames (at 10 Hz) per redraw of the uncertainty and current: 5 Hz
 HISTORY_EVERY = 10  # frames per redraw of the trails and fixes: 1 Hz
@@ -86,7 +86,7 @@ def _record_frames(
     log, rows = record.log, record.log.rows()
     fix_times = [t for t, _ in record.fixes]
     shown = scene_rows(log)
-    last_t, shown_params = None, params_of_rows(record.changes(), rows[shown, 0])
+    last_t, shown_params = None, record.settings.of_rows(rows[shown, 0])
     for frame, (i, params) in enumerate(zip(shown.tolist(), shown_params, strict=True)):
         moment = LoggedMoment(rows[i], params)
         if last_t is not None:

@@ -25,7 +25,7 @@ from console.replay import LoggedMoment, fixes_until, log_until
 from console.session import Pause, Resume, Session
 from sim.log import INDEX, Log
 from sim.params import SimParams
-from sim.recording import params_at
+from sim.recording import ParamChanges
 
 RATES = (0.5, 1.0, 2.0, 5.0, 10.0)  # playback rates offered, sim s per wall s
 EVENT_KINDS = frozenset({"mode", "retask", "alarm"})  # what "previous/next event" jumps to
@@ -52,12 +52,12 @@ class History:
     param_changes: Sequence[tuple[float, SimParams]] = ()  # (t, params for rows after t)
 
     @cached_property
-    def _param_list(self) -> list[tuple[float, SimParams]]:
-        return list(self.param_changes) or [(-math.inf, self.params)]
+    def _settings(self) -> ParamChanges:
+        return ParamChanges.of(self.params, self.param_changes)
 
     def params_at(self, t: float) -> SimParams:
         """The settings a row logged at `t` was run with (the earliest kept before them)."""
-        return params_at(self._param_list, t)
+        return self._settings.at(t)
 
     @cached_property
     def fixes(self) -> list[tuple[float, np.ndarray]]:

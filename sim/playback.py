@@ -118,11 +118,8 @@ def _read_mcap(reader, name: str) -> RunRecord:
             fixes.append((t, np.array([p.x, p.y, p.z])))
     log = _checked_log(signals.data, name)
     events.sort(key=lambda e: e.t)
-    return RunRecord(log, params, name, fixes, events, param_changes=sorted(changes, key=_time))
-
-
-def _time(change: tuple[float, SimParams]) -> float:
-    return change[0]
+    changes.sort(key=lambda change: change[0])
+    return RunRecord(log, params, name, fixes, events, param_changes=changes)
 
 
 def _params_change(data: bytes, name: str) -> tuple[float, SimParams]:

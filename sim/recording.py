@@ -21,18 +21,20 @@ Each topic's latest message describes its part of the scene completely, so a pla
 seeks shows the right scene from the last message of each topic.
 Metadata records "scenario" and "metrics"; attachments params.json (the settings at the
 end) and metrics.json. The path, the site and the range error of each row are drawn with
-the settings that row was run with (`params_at`), as the console's replay draws them.
+the settings that row was run with (`ParamChanges`), as the console's replay draws them.
 The 3-sigma ellipsoid is axis-aligned from the logged per-axis variances: the tracker's
 position covariance is diagonal (diagonal P0 and R, per-axis Q; eq. 3-8), so it is exact.
 """
 
 from __future__ import annotations
 
+import bisect
 import io
 import json
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import foxglove
@@ -144,20 +146,38 @@ class RunRecord:
     # (t, params for the rows logged after t), the run's start first; empty: `params` all along
     param_changes: Sequence[tuple[float, SimParams]] = ()
 
-    def changes(self) -> list[tuple[float, SimParams]]:
-        return list(self.param_changes) or [(-math.inf, self.params)]
+    @cached_property
+    def settings(self) -> ParamChanges:
+        return ParamChanges.of(self.params, self.param_changes)
 
 
-def params_at(changes: Sequence[tuple[float, SimParams]], t: float) -> SimParams:
-    """The settings a row logged at `t` was run with: those of the last change before `t`
-    (the earliest kept, for a row before every change)."""
-    return params_of_rows(changes, np.array([t]))[0]
+@dataclass(frozen=True)
+class ParamChanges:
+    """The settings each row of a run was run with: `changes` holds (t, params for the rows
+    logged after t), the run's start first."""
 
+    changes: tuple[tuple[float, SimParams], ...]
 
-def params_of_rows(changes: Sequence[tuple[float, SimParams]], t: np.ndarray) -> list[SimParams]:
-    """`params_at` of each time in `t`."""
-    which = np.searchsorted([c[0] for c in changes], t, side="left") - 1
-    return [changes[i][1] for i in np.maximum(which, 0).tolist()]
+    @staticmethod
+    def of(params: SimParams, changes: Sequence[tuple[float, SimParams]] = ()) -> ParamChanges:
+        """`changes`, or `params` all along if there are none."""
+        return ParamChanges(tuple(changes) or ((-math.inf, params),))
+
+    @cached_property
+    def times(self) -> list[float]:
+        return [t for t, _ in self.changes]
+
+    def at(self, t: float) -> SimParams:
+        """Those of the last change before `t` (the earliest kept, for a t before them all)."""
+        return self.changes[max(bisect.bisect_left(self.times, t) - 1, 0)][1]
+
+    def index(self, t: np.ndarray) -> np.ndarray:
+        """The index in `changes` of `at` each time in `t`."""
+        return np.maximum(np.searchsorted(self.times, t, side="left") - 1, 0)
+
+    def of_rows(self, t: np.ndarray) -> list[SimParams]:
+        """`at` each time in `t`."""
+        return [self.changes[i][1] for i in self.index(t).tolist()]
 
 
 def ns(t: float) -> int:
@@ -212,7 +232,7 @@ def _write_metadata(writer: foxglove.MCAPWriter, record: RunRecord) -> None:
         "r_safe_m": f"{p.guidance.r_safe:g}",
     }
     writer.write_metadata("scenario", scenario)
-    params_json = json.dumps(to_dict(p), default=str, indent=2).encode()
+    params_json = json.dumps(_params_table(p), indent=2).encode()
     writer.attach(
         log_time=0,
         create_time=0,
@@ -400,7 +420,7 @@ def _write_scene(context: foxglove.Context, record: RunRecord) -> None:
         log_time=0,
     )
     rows = record.log.rows()[scene_rows(record.log)]
-    for row, params in zip(rows, params_of_rows(record.changes(), rows[:, 0]), strict=True):
+    for row, params in zip(rows, record.settings.of_rows(rows[:, 0]), strict=True):
         guidance.log(SceneUpdate(entities=[_guidance(row, params)]), log_time=ns(float(row[0])))
     shown, first = list(record.fixes), 0
     for i, (t, _) in enumerate(shown):
@@ -450,19 +470,17 @@ def _write_signals(context: foxglove.Context, log: signal_log.Log) -> None:
             channel.log(message, log_time=time)
 
 
-def error_signals(
-    log: signal_log.Log, changes: Sequence[tuple[float, SimParams]]
-) -> dict[str, np.ndarray]:
+def error_signals(log: signal_log.Log, settings: ParamChanges) -> dict[str, np.ndarray]:
     """The error norms of the paper's Fig. 7 (as in report.png), one array per name; r_safe
-    and the site of each row are those it was run with (`params_at` of `changes`)."""
+    and the site of each row are those it was run with (`settings`)."""
 
     def norm(a: str, b: str) -> np.ndarray:
         cols = lambda prefix: log.columns(*(prefix + axis for axis in "xyz"))  # noqa: E731
         return np.linalg.norm(cols(a) - cols(b), axis=1)
 
-    row_params = params_of_rows(changes, log.column("t"))
-    site = np.array([p.site for p in row_params]).reshape(-1, 3)
-    r_safe = np.array([p.guidance.r_safe for p in row_params])
+    which = settings.index(log.column("t"))
+    site = np.array([p.site for _, p in settings.changes])[which].reshape(-1, 3)
+    r_safe = np.array([p.guidance.r_safe for _, p in settings.changes])[which]
     bearing = np.arctan2(site[:, 1] - log.column("y"), site[:, 0] - log.column("x"))
     return {
         "range_error": log.column("range") - r_safe,
@@ -496,7 +514,7 @@ def _write_errors(context: foxglove.Context, record: RunRecord) -> None:
     }
     channel = foxglove.Channel("/signals/errors", schema=schema, context=context)
     log = record.log
-    errors = error_signals(log, record.changes())
+    errors = error_signals(log, record.settings)
     table = np.column_stack([log.column("t"), *(errors[k] for k in ERROR_UNITS)])
     for row in table.tolist():
         message = {"t": row[0]} | {
@@ -531,7 +549,11 @@ PARAMS_SCHEMA = {
 def _write_params(context: foxglove.Context, record: RunRecord) -> None:
     """The settings from the start (t = 0), then at each change."""
     channel = foxglove.Channel(PARAMS_TOPIC, schema=PARAMS_SCHEMA, context=context)
-    for t, params in record.changes():
+    for t, params in record.settings.changes:
         t = max(t, 0.0)
-        message = {"t": t, "params": json.loads(json.dumps(to_dict(params), default=str))}
-        channel.log(message, log_time=ns(t))
+        channel.log({"t": t, "params": _params_table(params)}, log_time=ns(t))
+
+
+def _params_table(params: SimParams) -> dict:
+    """`params` as a scenario file's [params] table of JSON values."""
+    return json.loads(json.dumps(to_dict(params), default=str))

@@ -84,19 +84,22 @@ def runtime_closure(requires: list[str]) -> set[str]:
     from packaging.requirements import Requirement
     from packaging.utils import canonicalize_name
 
-    needed: set = set()
-    todo = [(None, frozenset())]
+    def needed(lines: list[str], extras: frozenset[str]) -> list[Requirement]:
+        reqs = [Requirement(line) for line in lines]
+        asked = {"", *extras}
+        return [
+            r for r in reqs if not r.marker or any(r.marker.evaluate({"extra": e}) for e in asked)
+        ]
+
+    seen: set[tuple[str, frozenset[str]]] = set()  # (distribution, extras asked of it)
+    todo = needed(requires, frozenset())
     while todo:
-        dist, extras = todo.pop()
-        key = canonicalize_name(dist) if dist else None
-        if (key, extras) in needed:
+        req = todo.pop()
+        if (key := (canonicalize_name(req.name), frozenset(req.extras))) in seen:
             continue
-        needed |= {key, (key, extras)}
-        for line in (metadata.requires(dist) if dist else requires) or []:
-            req = Requirement(line)
-            if req.marker is None or any(req.marker.evaluate({"extra": e}) for e in {"", *extras}):
-                todo.append((req.name, frozenset(req.extras)))
-    return {n for n in needed if isinstance(n, str)}
+        seen.add(key)
+        todo += needed(metadata.requires(req.name) or [], key[1])
+    return {name for name, _ in seen}
 
 
 def installed_requires(env_dir: Path) -> list[str]:
