@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from console.alarms import AlarmChange, AlarmMonitor, active_conditions
-from console.tuning import change_text
+from console.tuning import GESTURE_NAMES, HEADING_NAMES, POSITION_NAMES, change_text
 from sim import commands as cmd
 from sim.config import ConfigError, Scenario, with_changes
 from sim.log import Log
@@ -362,9 +362,9 @@ class Session:
 def describe(command: cmd.Command, state: SimState) -> tuple[str, str, str]:
     """(kind, text, key) of the event that logs an applied sim command."""
     g = state.guidance
-    modes = f"position {g.position_mode.value}, heading {g.heading_mode.value}"
+    modes = f"{POSITION_NAMES[g.position_mode]}, {HEADING_NAMES[g.heading_mode]}"
     if isinstance(command, cmd.DiverGesture):
-        return "retask", f"gesture {command.gesture.value}: {modes}", ""
+        return "retask", f"gesture ‘{GESTURE_NAMES[command.gesture]}’: {modes}", ""
     if isinstance(command, cmd.SetPositionMode | cmd.SetHeadingMode):
         return "retask", f"operator: {modes}", ""
     if isinstance(command, cmd.MoveDiver):

@@ -17,7 +17,7 @@ from console.alarms import Alarm
 from console.replay import LoggedMoment
 from console.session import EVENTS_KEPT, Event, Session
 from console.timeline import Replay, TimedEvent
-from console.tuning import LOCALISATION_NAMES
+from console.tuning import HEADING_NAMES, LOCALISATION_NAMES, POSITION_NAMES
 from sim.loop import Outputs
 from sim.params import HeadingMode, Localisation, PositionMode
 
@@ -135,19 +135,6 @@ ALARM_CELLS = {
 }
 SEVERE = (Alarm.FAULT, Alarm.TOO_CLOSE, Alarm.CONTACT_LOST)
 HOLD_TOLERANCE_M = 0.5  # R2: within this of the goal counts as there
-
-POSITION_NAMES = {
-    PositionMode.FOLLOW: "R1 · follow the diver",
-    PositionMode.HOLD: "R2 · stay here",
-    PositionMode.GO_TO: "R2 · go to the site",
-}
-HEADING_NAMES = {
-    HeadingMode.AUTO: "R3 · approach, then face the site",
-    HeadingMode.FACE_SITE: "R3 · face the site",
-    HeadingMode.FACE_DIVER: "R3 · face the diver",
-    HeadingMode.ALONG_TRACK: "R3 · along the track",
-    HeadingMode.VELOCITY_THEN_SITE: "R3 · along the velocity, then face the site",
-}
 
 
 def position_words(mode: PositionMode, o: Outputs | LoggedMoment | None) -> str:

@@ -37,7 +37,17 @@ from console.evaluation import (
     shared_evaluator,
 )
 from sim.config import Scenario, field_range
-from sim.params import Localisation, PathAnchor, PathShape, SimParams, TargetFrame, UsblModel
+from sim.commands import Gesture
+from sim.params import (
+    HeadingMode,
+    Localisation,
+    PathAnchor,
+    PathShape,
+    PositionMode,
+    SimParams,
+    TargetFrame,
+    UsblModel,
+)
 
 if TYPE_CHECKING:
     from console.session import Session
@@ -147,6 +157,19 @@ USBL_SLIDERS = (
 USBL_MODELS = tuple(model.value for model in UsblModel)
 LOCALISATIONS = tuple(means.value for means in Localisation)
 LOCALISATION_NAMES = {"usbl": "USBL", "lbl": "LBL", "range_only": "range only", "visual": "camera"}
+POSITION_NAMES = {
+    PositionMode.FOLLOW: "R1 · follow the diver",
+    PositionMode.HOLD: "R2 · stay here",
+    PositionMode.GO_TO: "R2 · go to the site",
+}
+HEADING_NAMES = {
+    HeadingMode.AUTO: "R3 · approach, then face the site",
+    HeadingMode.FACE_SITE: "R3 · face the site",
+    HeadingMode.FACE_DIVER: "R3 · face the diver",
+    HeadingMode.ALONG_TRACK: "R3 · along the track",
+    HeadingMode.VELOCITY_THEN_SITE: "R3 · along the velocity, then face the site",
+}
+GESTURE_NAMES = {g: g.value.replace("_", " ") for g in Gesture} | {Gesture.OK: "OK"}
 LOCALISATION_SLIDERS = (
     _slider("sensors.lbl.sigma_range_m", "LBL range σ [m]", 0.01, "per transponder", hi=2.0),
     _slider("sensors.range_only.sigma_m", "Modem range σ [m]", 0.01, "range-only", hi=2.0),

@@ -81,7 +81,10 @@ def test_gesture_buttons_retask_guidance_and_light_up(
     assert shown is not None  # drawn at 4 Hz: at most 0.25 s (0.2 m at full speed) ago
     assert float(shown[1]) == pytest.approx(to_go, abs=0.25)
     assert "R3 · face the site" in view.panel.status.content
-    assert "gesture go_to_site" in view.panel.events.log.content
+    log = view.panel.events.log.content  # in the words of the buttons and the status
+    assert "gesture ‘go to site’: R2 · go to the site, R3 · approach, then face the site" in log
+    assert "gesture ‘point to site’: R2 · go to the site, R3 · face the site" in log
+    assert "go_to" not in log and "face_site" not in log
     lit = {g for g, b in buttons.items() if b.color == "teal"}
     assert lit == {Gesture.GO_TO_SITE, Gesture.POINT_TO_SITE}  # one per group
     assert all(button.hint for button in buttons.values())  # each says what it does

@@ -54,7 +54,7 @@ def test_commands_wait_for_the_next_step_boundary(session: Session) -> None:
     assert session.state.guidance.heading_mode is HeadingMode.FACE_DIVER
     retasks = [e for e in session.events if e.kind == "retask"]
     assert [e.t for e in retasks] == [session.state.t] * 2
-    assert "gesture stay" in retasks[0].text
+    assert "gesture ‘stay’: R2 · stay here" in retasks[0].text
 
 
 def test_commands_from_other_threads_apply_between_steps(session: Session) -> None:

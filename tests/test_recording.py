@@ -254,7 +254,7 @@ def test_a_console_session_downloads_as_mcap():
     name, content = export(snapshot, "mcap")
     assert name.endswith("-run.mcap")
     _, messages, metadata, attachments = read_all(io.BytesIO(content))
-    assert any(m.message.startswith("gesture stay") for _, m in messages["/log"])
+    assert any(m.message.startswith("gesture ‘stay’") for _, m in messages["/log"])
     assert len(messages["/scene/fixes"]) == len(snapshot.fixes) >= 5
     assert len(messages["/signals/vehicle"]) == snapshot.log.n > 50
     assert metadata["scenario"]["name"] == "paper" and "metrics.json" in attachments
