@@ -45,6 +45,7 @@ CHROMIUM_ARGS = [
     "--disable-sync",
 ]
 VIEWPORT = {"width": 1280, "height": 800}
+TEST_CANVAS_SCALE = 0.5
 # Shown by viser's panel header whenever the websocket is up, even with a custom panel label.
 CONNECTED_ICON = ".tabler-icon-cloud-check"
 WEBGL_TOAST = "#webgl-software-rendering"
@@ -81,15 +82,27 @@ def launch_chromium(args: list[str] | None = None) -> Iterator[Browser]:
 
 
 def open_viser_page(
-    browser: Browser, url: str, *, ready_text: str | None = None, timeout_s: float = 30.0
+    browser: Browser,
+    url: str,
+    *,
+    ready_text: str | None = None,
+    timeout_s: float = 30.0,
+    canvas_scale: float | None = TEST_CANVAS_SCALE,
 ) -> Page:
     """Open a viser page and return it once connected, GUI shown and the WebGL toast closed.
 
     ``ready_text``, if given, is a GUI text to wait for as well (e.g. a folder title).
+    ``canvas_scale`` is the 3D canvas's pixels per CSS pixel (viser's ``fixedDpr``), None
+    for viser's own (adaptive, 0.75-1 here): software WebGL costs per pixel drawn, and at
+    0.5 a page takes a quarter less CPU (bench: tests/test_browser_console.py alone). The
+    page's layout and every DOM element are unchanged; tests that keep a picture for
+    people to look at pass None.
     """
     timeout_ms = timeout_s * 1000
     page = browser.new_page(viewport=VIEWPORT)
     page.set_default_timeout(timeout_ms)
+    if canvas_scale is not None:
+        url += ("&" if "?" in url else "?") + f"fixedDpr={canvas_scale:g}"
     page.goto(url, wait_until="domcontentloaded")
     page.locator("canvas").first.wait_for(state="attached")
     page.locator(CONNECTED_ICON).first.wait_for(state="visible")

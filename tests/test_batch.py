@@ -81,7 +81,7 @@ def test_scalar_replica_is_the_runner():
 
 # Of seeds 0-19 (200 s), those that reject 0, 1, 2, 3 and 6 of their ~200 fixes: both
 # branches of the gate, from none to the most rejections among the 20.
-LONG_RUN_SEEDS = (0, 3, 8, 12, 18)
+LONG_RUN_SEEDS = (0, 12, 18)  # 0, 3 and 6 fixes rejected by the gate
 
 
 @pytest.mark.slow

@@ -49,7 +49,7 @@ def slider_thumb(page: Page, label: str):
 
 
 def test_browser_drives_the_sim(browser: Browser, server: ConsoleServer) -> None:
-    page = open_viser_page(browser, server.url, ready_text=READY, timeout_s=60)
+    page = open_viser_page(browser, server.url, ready_text=READY, timeout_s=60, canvas_scale=None)
     try:
         session = the_session(server)
         canvas = page.locator("canvas").first
@@ -92,7 +92,7 @@ def test_browser_drives_the_sim(browser: Browser, server: ConsoleServer) -> None
         scene = canvas.screenshot()  # an empty or one-colour WebGL canvas compresses to a few kB
         assert len(scene) > 40_000, f"the 3D canvas looks empty ({len(scene)} bytes of PNG)"
         page.get_by_role("tab", name="Events").click()
-        page.get_by_text("gesture stay").first.wait_for(state="visible")
+        page.get_by_text("gesture ‘stay’").first.wait_for(state="visible")
         page.get_by_text("k_p = 5").first.wait_for(state="visible")  # named as in the UI
         page.get_by_role("tab", name="Help").click()
         page.get_by_text("Cooperation modes").first.wait_for(state="visible")
@@ -116,6 +116,7 @@ def test_the_camera_follows_the_pair_then_the_auv(browser: Browser, server: Cons
         for client in server.viser.get_clients().values():
             assert wait_until(lambda c=client: at_the_initial_distance(c.camera)), client.client_id
         page, (client, *_) = pages[0], server.viser.get_clients().values()
+        pages.pop().close()  # the follow views need one tab: a second one drawing slows it
         session = server.sessions()[client.client_id]
         page.get_by_role("button", name="5", exact=True).click()
 

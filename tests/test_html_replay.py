@@ -6,7 +6,7 @@ import re
 
 import numpy as np
 import pytest
-from browser import launch_chromium, skip_unless_chromium
+from browser import TEST_CANVAS_SCALE, launch_chromium, skip_unless_chromium
 from console_testing import offline_view, wait_until
 from PIL import Image
 from test_console_panels import StandInViewer, ticking
@@ -74,7 +74,7 @@ def test_the_page_replays_the_scene_from_file_with_a_timeline(page_file):
 
         page.route("**/*", offline)
         with page.expect_console_message(lambda m: "Embedded data loaded" in m.text):
-            page.goto(path.as_uri())
+            page.goto(f"{path.as_uri()}?fixedDpr={TEST_CANVAS_SCALE}")
         clock = page.locator("input.mantine-NumberInput-input")
         slider = page.locator(".mantine-Slider-root [role=slider]")
         assert float(slider.get_attribute("aria-valuemax")) == pytest.approx(last_t, abs=0.1)
