@@ -52,27 +52,45 @@ def outer_loop(
 
     Evaluated in {N} and rotated once: sigma(x) depends on x through |x| only, so
     sigma(R^T x) = R^T sigma(x), and e_p^T R_v^T R_t dp/dgamma = (p - p_d)^T dp_d/dgamma.
+    Written out in floats, as `model_forces` (three times faster than numpy on 3-vectors).
     """
-    d = p_n - ref.p_d_n
-    e_p = R_nb.T @ d  # (13)
+    R = R_nb.tolist()
+    d = [a - b for a, b in zip(p_n.tolist(), ref.p_d_n.tolist(), strict=True)]
+    e_p = _transposed_times(R, d)  # (13)
     lam, k = gains.lambda_p, gains.k_p
-    feedback = -k * d / math.sqrt(1.0 + (k / lam) ** 2 * float(d @ d))  # -lam sigma(k/lam e)
-    v_d = _limit(gains, R_nb.T @ (feedback - current_hat_n + ref.v_ff_n))  # (35)
-    coupling = float(d @ ref.dpd_dgamma_n)
+    root = math.sqrt(1.0 + (k / lam) ** 2 * _dot(d, d))
+    feedback = [-k * di / root for di in d]  # -lam sigma(k/lam e), (16)
+    w = [
+        f - c + v
+        for f, c, v in zip(feedback, current_hat_n.tolist(), ref.v_ff_n.tolist(), strict=True)
+    ]
+    v_d = _limit(gains, _transposed_times(R, w))  # (35)
+    coupling = _dot(d, ref.dpd_dgamma_n.tolist())
     gamma_dot = ref.gamma_dot_d - gains.k_gamma * (
         gains.rho_gamma * saturate(gains.k_gamma_tilde * ref.gamma_tilde) - coupling
     )  # (36)
-    return v_d, e_p, gamma_dot
+    return np.array(v_d), np.array(e_p), gamma_dot
 
 
-def _limit(gains: Gains, v_d: np.ndarray) -> np.ndarray:
+def _transposed_times(R: list[list[float]], a: list[float]) -> list[float]:
+    """R^T a, R given by its rows."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+    x, y, z = a
+    return [r00 * x + r10 * y + r20 * z, r01 * x + r11 * y + r21 * z, r02 * x + r12 * y + r22 * z]
+
+
+def _dot(a: list[float], b: list[float]) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _limit(gains: Gains, v_d: list[float]) -> list[float]:
     """Scale v_d down, keeping its direction, to the vehicle's surge/sway/heave limits.
     Beyond the paper: (35) alone is unbounded when its feed-forward is (a fast diver or
     current); the proof of Proposition 1 assumes no limit."""
-    u, v, w = v_d.tolist()
+    u, v, w = v_d
     lu, lv, lw = gains.speed_limits
     excess = max(abs(u) / lu, abs(v) / lv, abs(w) / lw)
-    return v_d / excess if excess > 1.0 else v_d
+    return [u / excess, v / excess, w / excess] if excess > 1.0 else v_d
 
 
 def path_lyapunov(gains: Gains, e_p: np.ndarray, gamma_tilde: float) -> float:

@@ -67,8 +67,13 @@ class GuidanceState(NamedTuple):
 
 def ellipse_point(a: float, b: float, gamma: float) -> tuple[np.ndarray, np.ndarray]:
     """p_d^t(gamma) = [a cos gamma, b sin gamma, 0] and its derivative in gamma."""
+    p, dp = _ellipse(a, b, gamma)
+    return np.array(p), np.array(dp)
+
+
+def _ellipse(a: float, b: float, gamma: float) -> tuple[list[float], list[float]]:
     c, s = math.cos(gamma), math.sin(gamma)
-    return np.array([a * c, b * s, 0.0]), np.array([-a * s, b * c, 0.0])
+    return [a * c, b * s, 0.0], [-a * s, b * c, 0.0]
 
 
 def path_axes(gp: GuidanceParams) -> tuple[float, float]:
@@ -80,8 +85,12 @@ def path_axes(gp: GuidanceParams) -> tuple[float, float]:
 
 def yaw_rotate(psi: float, a: np.ndarray) -> np.ndarray:
     """R_z(psi) a (frames.rot_z), written out: R_t of the target frame."""
+    return np.array(_yaw_rotated(psi, a))
+
+
+def _yaw_rotated(psi: float, a) -> list[float]:
     c, s = math.cos(psi), math.sin(psi)
-    return np.array([c * a[0] - s * a[1], s * a[0] + c * a[1], a[2]])
+    return [c * a[0] - s * a[1], s * a[0] + c * a[1], a[2]]
 
 
 def frame_rate(gp: GuidanceParams, psi_t: float, v_t_n: np.ndarray) -> float:
@@ -238,21 +247,25 @@ def path_reference(
             gamma_dot_d=0.0,
             gamma_tilde=0.0,
         )
-    w_t = frame_rate(gp, gs.psi_t, v_t_hat_n)
-    gamma_d, gamma_dot_d = desired_gamma(gp, gs, site_n, p_t_hat_n, v_t_hat_n, w_t)
-    p_path, dp_path = ellipse_point(*path_axes(gp), gs.gamma)
+    p_t, v_t = p_t_hat_n.tolist(), v_t_hat_n.tolist()  # floats: a third of numpy's time
+    w_t = frame_rate(gp, gs.psi_t, v_t)
+    gamma_d, gamma_dot_d = desired_gamma(gp, gs, site_n.tolist(), p_t, v_t, w_t)
+    p_rel, dp_dgamma = _ellipse(*path_axes(gp), gs.gamma)
     if gp.target_frame is TargetFrame.NORTH:  # R_t = I and w_t = 0: nothing to turn
-        p_rel, dp_dgamma, turn = p_path, dp_path, _ZERO
+        turn = [0.0, 0.0, 0.0]
     else:
-        p_rel, dp_dgamma = yaw_rotate(gs.psi_t, p_path), yaw_rotate(gs.psi_t, dp_path)  # R_t p
-        turn = np.array([-w_t * p_rel[1], w_t * p_rel[0], 0.0])  # R_t S(w_t) p_d^t
-    p_d = p_t_hat_n + p_rel + gs.offset_n  # (11)
-    v_ff = v_t_hat_n + dp_dgamma * gamma_dot_d + turn + gs.offset_rate_n  # (12) at gamma_dot_d
+        p_rel, dp_dgamma = _yaw_rotated(gs.psi_t, p_rel), _yaw_rotated(gs.psi_t, dp_dgamma)
+        turn = [-w_t * p_rel[1], w_t * p_rel[0], 0.0]  # R_t S(w_t) p_d^t
+    offset, offset_rate = gs.offset_n.tolist(), gs.offset_rate_n.tolist()
+    p_d = [p_t[i] + p_rel[i] + offset[i] for i in range(3)]  # (11)
+    v_ff = [
+        v_t[i] + dp_dgamma[i] * gamma_dot_d + turn[i] + offset_rate[i] for i in range(3)
+    ]  # (12)
     gamma_tilde = wrap_angle(gs.gamma - gamma_d)  # (15a) on the closed path
     return PathReference(
-        p_d_n=p_d,
-        v_ff_n=v_ff,
-        dpd_dgamma_n=dp_dgamma,
+        p_d_n=np.array(p_d),
+        v_ff_n=np.array(v_ff),
+        dpd_dgamma_n=np.array(dp_dgamma),
         gamma_dot_d=gamma_dot_d,
         gamma_tilde=gamma_tilde,
         w_t=w_t,
