@@ -95,8 +95,8 @@ def open_viser_page(
     ``canvas_scale`` is the 3D canvas's pixels per CSS pixel (viser's ``fixedDpr``), None
     for viser's own (adaptive, 0.75-1 here): software WebGL costs per pixel drawn, and at
     0.5 a page takes a quarter less CPU (bench: tests/test_browser_console.py alone). The
-    page's layout and every DOM element are unchanged; tests that keep a picture for
-    people to look at pass None.
+    page's layout and every DOM element are unchanged; the test that keeps the console's
+    picture and checks its canvas is not empty passes None.
     """
     timeout_ms = timeout_s * 1000
     page = browser.new_page(viewport=VIEWPORT)

@@ -1,6 +1,8 @@
 """The suite runs on every core (pytest-xdist's workers, see tools/test.sh). A test marked
 `solo` runs while no other test does: one that measures the wall clock (real-time pacing,
-sessions at real time) or that uses every core itself (tests/parallel_runs.py).
+sessions at real time). A test that runs its runs on every core (tests/parallel_runs.py)
+is not solo: the other worker's test shares the cores with it, where as a solo test it
+would wait, idle, for that test to end (about 50 s of one core's time in a suite run).
 
 Two file locks shared by the workers: every test holds the room shared while it runs, and
 a solo test holds it exclusively. To enter, a test first takes the turnstile, which a solo

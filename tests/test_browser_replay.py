@@ -63,7 +63,7 @@ def upload(page: Page, path: Path) -> None:
 def test_scrubbing_pauses_live_and_back_to_live_runs_it_again(
     browser, server: ConsoleServer
 ) -> None:
-    page = _open(browser, server, canvas_scale=None)  # its picture is kept
+    page = _open(browser, server)
     try:
         session = the_session(server)
         assert wait_until(lambda: session.state.t > 3.0)
@@ -113,5 +113,5 @@ def test_open_recording_replays_a_run_mcap_and_refuses_garbage(
         page.close()
 
 
-def _open(browser, server: ConsoleServer, **options) -> Page:
-    return open_viser_page(browser, server.url, ready_text=READY, timeout_s=60, **options)
+def _open(browser, server: ConsoleServer) -> Page:
+    return open_viser_page(browser, server.url, ready_text=READY, timeout_s=60)

@@ -127,7 +127,7 @@ def test_token_and_scenario_combine_through_the_front(front: Console) -> None:
 def test_a_browser_opens_the_link_with_token_and_scenario(front: Console) -> None:
     with launch_chromium() as browser:
         url = f"http://127.0.0.1:{front.port}/?token={TOKEN}&scenario=strong_current"
-        page = open_viser_page(browser, url, ready_text="Mission", timeout_s=60, canvas_scale=None)
+        page = open_viser_page(browser, url, ready_text="Mission", timeout_s=60)
         assert page.url.endswith("/?scenario=strong_current")  # the token left the address
         page.get_by_role("tab", name="Data").click()
         page.get_by_text("0.35 m/s cross current").first.wait_for(state="visible")

@@ -256,7 +256,6 @@ def test_realistic_usbl_delays_drops_and_blinds():
 
 
 @pytest.mark.slow  # five 200 s runs: about 10 s idle
-@pytest.mark.solo  # its runs on every core
 def test_paper_scenario_reproduces_section_vi():
     """Paper, Section VI: range held at about 4 m with a maximum error of about 0.5 m after
     convergence, heading to the site. The paper preset's filter predicts every T_s = dt and
@@ -277,7 +276,6 @@ def test_paper_scenario_reproduces_section_vi():
         assert np.degrees(heading_error[t > 60].max()) < 5.0
 
 
-@pytest.mark.solo  # its runs on every core
 def test_with_a_sharper_diver_fix_the_range_stays_within_the_papers_half_metre():
     """The controller meets the paper's 4 +- 0.5 m at all times once the diver estimate is
     good: the same scenario with the realistic USBL (about 0.1 m at 4 m) instead of the

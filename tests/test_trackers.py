@@ -13,6 +13,7 @@ from sim.config import preset, with_changes
 from sim.runner import run
 
 PAPER = preset("paper").params
+SEEDS = 3
 SIGMA_MAX = next(s.hi for s in USBL_SLIDERS if s.path == "sensors.sigma_xyz")  # 3 m
 
 
@@ -57,20 +58,20 @@ def test_the_console_starts_with_r_matched_to_the_sensor():
 
 
 @pytest.mark.slow
-@pytest.mark.solo  # its runs on every core
 def test_the_trackers_keep_the_diver_over_the_whole_noise_range():
-    """Seeds 0-4, 40 s, the console's default preset (R matched to the sensor; the adaptive
+    """Seeds 0-2, 40 s, the console's default preset (R matched to the sensor; the adaptive
     tracker starts there) with each tracker at sigma 0.5, 1.5 and 3 m: no
     re-acquisition, never 5 s (the contact-lost alarm) without an accepted fix, and the
     estimate's RMS error after 10 s below the raw fixes' (sigma sqrt(3)). Measured at 3 m:
-    CV 2.2 - 3.2 m, IMM 2.1 - 2.9 m, adaptive 2.1 - 3.2 m against 5.2 m."""
+    CV 2.2 - 3.2 m, IMM 2.2 - 2.9 m, adaptive 2.4 - 3.2 m against 5.2 m (seed 0 the
+    largest of seeds 0-4 for each)."""
     console = preset("console").params
     cases = [(kind, sigma) for sigma in (0.5, 1.5, SIGMA_MAX) for kind in ("cv", "imm", "adaptive")]
     params = [with_changes(console, {"seed": s, "duration": 40.0, "sensors.sigma_xyz": sigma,
                                      "filter.kind": kind})
-              for kind, sigma in cases for s in range(5)]  # fmt: skip
+              for kind, sigma in cases for s in range(SEEDS)]  # fmt: skip
     for i, log in enumerate(run_all(params)):  # match_sensor: scalar runs, on every core
-        kind, sigma = cases[i // 5]
+        kind, sigma = cases[i // SEEDS]
         raw = sigma * np.sqrt(3.0)
         rms = float(np.sqrt(np.mean(estimate_error(log, 10.0) ** 2)))
         assert rms < raw, (kind, sigma, rms, raw)
