@@ -2,7 +2,7 @@
 `solo` runs while no other test does: one that measures the wall clock (real-time pacing,
 sessions at real time). A test that runs its runs on every core (tests/parallel_runs.py)
 is not solo: the other worker's test shares the cores with it, where as a solo test it
-would wait, idle, for that test to end (about 50 s of one core's time in a suite run).
+would wait, idle, for that test to end (about 20 s of one core's time in a suite run).
 
 Two file locks shared by the workers: every test holds the room shared while it runs, and
 a solo test holds it exclusively. To enter, a test first takes the turnstile, which a solo
