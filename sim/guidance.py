@@ -30,6 +30,7 @@ its rate stay continuous; the heading reference slews at heading_rate_max.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -50,6 +51,7 @@ MIN_COURSE_SPEED = 0.1  # m/s: slower than this a course is not defined
 _MIN_BEARING_DISTANCE = 0.5  # m: closer than this a bearing is not defined; hold heading
 _ZERO = np.zeros(3)
 _ZERO.setflags(write=False)
+Vector = np.ndarray | Sequence[float]  # an {N} vector: the path reference passes floats
 
 
 class GuidanceState(NamedTuple):
@@ -93,7 +95,7 @@ def _yaw_rotated(psi: float, a) -> list[float]:
     return [c * a[0] - s * a[1], s * a[0] + c * a[1], a[2]]
 
 
-def frame_rate(gp: GuidanceParams, psi_t: float, v_t_n: np.ndarray) -> float:
+def frame_rate(gp: GuidanceParams, psi_t: float, v_t_n: Vector) -> float:
     """w_t (about the vertical, rad/s): {T} turns towards the swimming direction."""
     if gp.target_frame is TargetFrame.NORTH:
         return 0.0
@@ -132,9 +134,9 @@ def site_gamma(
 
 
 def ray_gamma(
-    site_n: np.ndarray,
-    p_t_n: np.ndarray,
-    v_t_n: np.ndarray,
+    site_n: Vector,
+    p_t_n: Vector,
+    v_t_n: Vector,
     fallback: float,
     r_reg: float,
     axes: tuple[float, float],
@@ -166,9 +168,9 @@ def ray_gamma(
 def desired_gamma(
     gp: GuidanceParams,
     gs: GuidanceState,
-    site_n: np.ndarray,
-    p_t_hat_n: np.ndarray,
-    v_t_hat_n: np.ndarray,
+    site_n: Vector,
+    p_t_hat_n: Vector,
+    v_t_hat_n: Vector,
     w_t: float,
 ) -> tuple[float, float]:
     """(gamma_d, gamma_dot_d) of the configured anchor; the orbit has no place to settle
@@ -260,7 +262,7 @@ def path_reference(
     p_d = [p_t[i] + p_rel[i] + offset[i] for i in range(3)]  # (11)
     v_ff = [
         v_t[i] + dp_dgamma[i] * gamma_dot_d + turn[i] + offset_rate[i] for i in range(3)
-    ]  # (12)
+    ]  # (12) at gamma_dot_d
     gamma_tilde = wrap_angle(gs.gamma - gamma_d)  # (15a) on the closed path
     return PathReference(
         p_d_n=np.array(p_d),
