@@ -79,9 +79,9 @@ def test_scalar_replica_is_the_runner():
     np.testing.assert_array_equal(scalar_run(p)[0].rows(), run(p).rows())
 
 
-# Of seeds 0-19 (200 s), those that reject 0, 1, 2, 3 and 6 of their ~200 fixes: both
-# branches of the gate, from none to the most rejections among the 20.
-LONG_RUN_SEEDS = (0, 12, 18)  # 0, 3 and 6 fixes rejected by the gate
+# Of seeds 0-19 (200 s), those that reject 0, 3 and 6 of their ~200 fixes: both branches
+# of the gate, from none to the most rejections among the 20.
+LONG_RUN_SEEDS = (0, 12, 18)
 
 
 @pytest.mark.slow
