@@ -77,12 +77,12 @@ def active_conditions(o: Readings | None, params: SimParams, fault: str | None) 
         active[Alarm.REACQUIRED] = (
             f"the tracker restarted on a run of gated fixes {o.reacquired_age:.1f} s ago"
         )
-    too_close = g.r_safe - g.alarm_close_margin
-    if o.range < too_close:
-        active[Alarm.TOO_CLOSE] = "range {} m < {} m".format(*_told_apart(o.range, too_close))
+    too_close, distance = g.r_safe - g.alarm_close_margin, o.range
+    if distance < too_close:
+        active[Alarm.TOO_CLOSE] = "range {} m < {} m".format(*_told_apart(distance, too_close))
     too_far = max(path_axes(g)) + g.alarm_far_m  # beyond the path's farthest point
-    if o.range > too_far:
-        active[Alarm.TOO_FAR] = "range {} m > {} m".format(*_told_apart(o.range, too_far))
+    if distance > too_far:
+        active[Alarm.TOO_FAR] = "range {} m > {} m".format(*_told_apart(distance, too_far))
     if o.saturation > 1.0:
         active[Alarm.SATURATION] = f"thrust demand {100 * o.saturation:.0f} % of the limit"
     return active

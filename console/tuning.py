@@ -36,8 +36,8 @@ from console.evaluation import (
     evaluated,
     shared_evaluator,
 )
-from sim.config import Scenario, field_range
 from sim.commands import Gesture
+from sim.config import Scenario, field_range
 from sim.params import (
     HeadingMode,
     Localisation,

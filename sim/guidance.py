@@ -299,11 +299,11 @@ def _offset_step(
 def heading_target(
     gp: GuidanceParams,
     gs: GuidanceState,
-    p_n: np.ndarray,
-    p_d_n: np.ndarray,
-    v_ground_n: np.ndarray,
-    p_t_hat_n: np.ndarray,
-    site_n: np.ndarray,
+    p_n: Vector,
+    p_d_n: Vector,
+    v_ground_n: Vector,
+    p_t_hat_n: Vector,
+    site_n: Vector,
 ) -> float:
     """The heading the current R3 mode asks for (before slewing)."""
     hold = gs.psi_ref
@@ -324,14 +324,14 @@ def heading_target(
     return wrap_angle(facing + w * wrap_angle(approach - facing))
 
 
-def _course(v_ground_n: np.ndarray, fallback: float) -> float:
+def _course(v_ground_n: Vector, fallback: float) -> float:
     """Direction of the velocity over ground; `fallback` below MIN_COURSE_SPEED."""
     if math.hypot(v_ground_n[0], v_ground_n[1]) <= MIN_COURSE_SPEED:
         return fallback
     return math.atan2(v_ground_n[1], v_ground_n[0])
 
 
-def _bearing(from_n: np.ndarray, to_n: np.ndarray, fallback: float) -> float:
+def _bearing(from_n: Vector, to_n: Vector, fallback: float) -> float:
     dx, dy = to_n[0] - from_n[0], to_n[1] - from_n[1]
     if dx * dx + dy * dy < _MIN_BEARING_DISTANCE**2:
         return fallback

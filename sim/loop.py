@@ -244,7 +244,7 @@ class Outputs(NamedTuple):
     @property
     def range(self) -> float:
         """AUV to the true diver, m."""
-        return math.dist(self.x[:3], self.diver.p_n)
+        return math.dist(self.x[:3].tolist(), self.diver.p_n.tolist())  # 5x faster than arrays
 
     @property
     def poor_geometry(self) -> bool:
@@ -410,8 +410,14 @@ def guide(s: SimState, params: SimParams, sensed: Sensed, est: Estimate) -> Guid
     gp = params.guidance
     ref = path_reference(gp, s.guidance, params.site, est.p_t_hat, est.v_t_hat)
     v_ground_n = sensed.R_nb @ sensed.dvl_b
-    psi_target = heading_target(
-        gp, s.guidance, sensed.p_n, ref.p_d_n, v_ground_n, est.p_t_hat, params.site
+    psi_target = heading_target(  # in floats: math.dist takes 4 us on arrays, 0.8 on lists
+        gp,
+        s.guidance,
+        sensed.p_n.tolist(),
+        ref.p_d_n.tolist(),
+        v_ground_n.tolist(),
+        est.p_t_hat.tolist(),
+        params.site.tolist(),
     )
     return Guided(ref=ref, psi_target=psi_target)
 
