@@ -8,6 +8,7 @@ import asyncio
 import http.client
 from collections.abc import Iterator
 from pathlib import Path
+from urllib.parse import parse_qs, urlsplit
 
 import pytest
 from browser import launch_chromium, open_viser_page, skip_unless_chromium
@@ -128,7 +129,9 @@ def test_a_browser_opens_the_link_with_token_and_scenario(front: Console) -> Non
     with launch_chromium() as browser:
         url = f"http://127.0.0.1:{front.port}/?token={TOKEN}&scenario=strong_current"
         page = open_viser_page(browser, url, ready_text="Mission", timeout_s=60)
-        assert page.url.endswith("/?scenario=strong_current")  # the token left the address
+        address = urlsplit(page.url)
+        assert address.path == "/" and "token" not in parse_qs(address.query)  # it left
+        assert parse_qs(address.query)["scenario"] == ["strong_current"]
         page.get_by_role("tab", name="Data").click()
         page.get_by_text("0.35 m/s cross current").first.wait_for(state="visible")
         page.screenshot(path=str(ARTIFACTS / "url_scenario.png"))
