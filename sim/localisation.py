@@ -65,12 +65,16 @@ class RangeFrom(Measurement):
 
 def period(sp: SensorParams) -> float:
     """Seconds between two measurements of the selected localisation."""
-    return {
-        Localisation.USBL: sp.period_s,
-        Localisation.LBL: sp.lbl.period_s,
-        Localisation.RANGE_ONLY: sp.range_only.period_s,
-        Localisation.VISUAL: sp.camera.period_s,
-    }[sp.localisation]
+    match sp.localisation:  # read every step: not a dict of every choice built each time
+        case Localisation.USBL:
+            return sp.period_s
+        case Localisation.LBL:
+            return sp.lbl.period_s
+        case Localisation.RANGE_ONLY:
+            return sp.range_only.period_s
+        case Localisation.VISUAL:
+            return sp.camera.period_s
+    raise ValueError(f"unknown localisation {sp.localisation!r}")
 
 
 def measure(
