@@ -286,7 +286,8 @@ def _offset_step(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Critically damped decay of the offset: d2/dt2 = -w^2 offset - 2 w rate, w = 1/blend_time,
     with |rate| capped at TRANSITION_SPEED (semi-implicit Euler); below a micrometre it is 0."""
-    if float(offset_n @ offset_n + rate_n @ rate_n) < 1e-12:
+    settled = offset_n is _ZERO and rate_n is _ZERO  # as it returns them: most steps
+    if settled or float(offset_n @ offset_n + rate_n @ rate_n) < 1e-12:
         return _ZERO, _ZERO
     w = 1.0 / gp.blend_time
     rate = rate_n - dt * (w * w * offset_n + 2.0 * w * rate_n)
