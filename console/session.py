@@ -40,6 +40,7 @@ MAX_CATCHUP_WALL_S = 0.05  # wall time worth of steps one `advance` may run
 RTF_WINDOW_S = 2.0  # wall time over which the real-time factor is measured
 LOG_MAX_ROWS = 36_000  # a console log keeps the latest rows (1 h at 10 Hz, about 23 MB)
 EVENTS_KEPT = 500
+MERGE_WITHIN_S = 1.0  # wall s: changes of one control this close are one event (a drag)
 MAX_PENDING = 256  # queued commands kept; a flood beyond this is dropped and logged
 FIXES_KEPT = 16  # latest USBL fixes kept for the scene
 FIX_HISTORY_KEPT = 4096  # USBL fixes kept for recordings: an hour at 1 Hz, as the log
@@ -133,6 +134,7 @@ class Session:
         self._dropped = 0  # commands refused since the last boundary (guarded by _drop_lock)
         self._drop_lock = threading.Lock()
         self._wall = 0.0  # wall time seen by `advance`, s
+        self._keyed_wall = -math.inf  # wall time of the last event with a key
         self._rtf_samples: deque[tuple[float, float]] = deque()
         self.generation = 0
         self._start(scenario)
@@ -257,8 +259,13 @@ class Session:
             self._log("clear", f"cleared: {change.alarm.value}")
 
     def _log(self, kind: str, text: str, key: str = "") -> None:
+        """Log an event; one with the key of the last event, within MERGE_WITHIN_S of it,
+        replaces it: a slider drag is one change, a speed held for a while is kept."""
         event = Event(self.state.t, kind, text, key)
-        if key and self.events and self.events[-1].key == key:
+        merge = self._wall - self._keyed_wall < MERGE_WITHIN_S
+        if key:
+            self._keyed_wall = self._wall
+        if key and merge and self.events and self.events[-1].key == key:
             self.events[-1] = event
             return
         self.events_not_kept += len(self.events) == self.events.maxlen
@@ -321,7 +328,7 @@ class Session:
         elif isinstance(command, SetSpeed):
             self.speed = min(max(float(command.factor), SPEED_MIN), SPEED_MAX)
             self._rtf_samples.clear()
-            self._log("session", f"speed x{self.speed:g}", key="speed")
+            self._log("session", f"speed ×{self.speed:g}", key="speed")
         elif isinstance(command, Reset):
             self._start(command.scenario or replace(self.scenario, params=self.params))
             self.events.clear()  # the event log, like the data log, covers this run only

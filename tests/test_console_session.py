@@ -57,6 +57,19 @@ def test_commands_wait_for_the_next_step_boundary(session: Session) -> None:
     assert "gesture ‘stay’: R2 · stay here" in retasks[0].text
 
 
+def test_changes_of_one_control_merge_only_within_a_second(session: Session) -> None:
+    """A drag (changes 0.1 s apart) is one event; a speed held for 2 s stays in the log,
+    and one speed press among other events is its own event (the review saw x5 and x10
+    vanish behind a later x1)."""
+    for factor in (2.0, 5.0, 10.0):
+        session.submit(SetSpeed(factor))
+        run(session, 0.1)
+    run(session, 2.0)
+    session.submit(SetSpeed(1.0))
+    run(session, 0.1)
+    assert [e.text for e in session.events if e.key == "speed"] == ["speed ×10", "speed ×1"]
+
+
 def test_commands_from_other_threads_apply_between_steps(session: Session) -> None:
     """A thread hammering gestures while the loop steps: every step sees one mode."""
     gestures = [cmd.Gesture.STAY, cmd.Gesture.FOLLOW_ME]
