@@ -224,11 +224,15 @@ def _fault_banner(fault: str | None) -> str:
     )
 
 
+# The mode lines keep room for two lines each: as they wrap, the buttons below stay put
+# (a click aimed at a gesture button landed on its neighbour when they moved by a line).
 _STATUS_TEMPLATE = (
     "<div style='font-family:Inter,Helvetica,sans-serif;color:#e8edf1;padding:2px 0 4px'>"
     "{banner}<div style='font-size:15px;font-weight:700;display:flex;gap:8px;"
-    "align-items:flex-start'><div style='flex:1'>{position}</div>{run}</div>"
-    "<div style='font-size:12px;color:#9aa7b0;margin-bottom:6px'>{heading}</div>"
+    "align-items:flex-start;line-height:1.3;min-height:2.6em'>"
+    "<div style='flex:1'>{position}</div>{run}</div>"
+    "<div style='font-size:12px;color:#9aa7b0;margin-bottom:6px;line-height:1.3;"
+    "min-height:2.6em'>{heading}</div>"
     "<div style='display:grid;grid-template-columns:1fr 1fr 1fr;gap:6px 10px'>{cells}</div>"
     "<div style='margin-top:6px'>{chips}</div>{fault}</div>"
 )

@@ -61,9 +61,14 @@ def test_browser_drives_the_sim(browser: Browser, server: ConsoleServer) -> None
         assert wait_until(lambda: session.outputs is not None)
         start = session.outputs.eta[:3].copy()
 
+        pause = page.get_by_role("button", name="Pause")
+        top = pause.bounding_box()["y"]
         page.get_by_role("button", name="Stay here · R2").click()
         assert wait_until(lambda: session.state.guidance.position_mode is PositionMode.HOLD)
         page.get_by_text("R2 · holding position").first.wait_for(state="visible")
+        page.get_by_role("button", name="Look at me · R3").click()  # a one-line heading
+        page.get_by_text("R3 · face the diver").first.wait_for(state="visible")
+        assert pause.bounding_box()["y"] == top  # the buttons stay put as the status changes
 
         page.get_by_role("tab", name="Tuning").click()
         k_p = session.params.gains.k_p
