@@ -194,11 +194,18 @@ def _axis(space_px: int, size_px: int, **label) -> uplot.Axis:
     )
 
 
-# The x axis says what its numbers are; y ticks at least 20 px apart, so that a small range
-# gets steps uPlot's labels (3 decimals at most) can tell apart ("0.014, 0.014, 0.013").
+# The x axis says what its numbers are. uPlot's tick labels show 3 decimals at most, so the
+# y steps are uPlot's own (1, 2, 2.5, 5 times a power of ten) but none finer than those 3
+# decimals show: a step of 0.0005 labelled "0.012, 0.011, 0.011, 0.01" (review); ticks at
+# least 20 px apart.
+Y_STEPS = tuple(
+    step
+    for step in (m * 10.0**e for e in range(-3, 7) for m in (1.0, 2.0, 2.5, 5.0))
+    if round(step, 3) == round(step, 9)
+)
 AXES = (
     _axis(40, 26, label="s ago", labelSize=14, labelGap=0, labelFont="11px sans-serif"),
-    _axis(20, 54),  # room for "0.575" (γ − γ_d)
+    _axis(20, 54, incrs=Y_STEPS),  # room for "0.575" (γ − γ_d)
 )
 
 

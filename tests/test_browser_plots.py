@@ -48,6 +48,11 @@ AXIS_PIXELS = """() => Object.values(window.__viserTestpoints?.uplots ?? {}).map
 })"""
 
 
+Y_LABELS = """() => Object.fromEntries(Object.values(window.__viserTestpoints?.uplots ?? {})
+  .map(({chart}) => [chart.root.querySelector('.u-title')?.textContent ?? '',
+                     (chart.axes[1]._values ?? []).filter((v) => v != null)]))"""
+
+
 def axis_pixels(page: Page) -> list[dict]:
     return page.evaluate(AXIS_PIXELS)
 
@@ -66,5 +71,8 @@ def test_every_plot_shown_draws_its_axes_from_the_start(
         assert "Range to diver [m]" in [c["title"] for c in plots]
         bare = [c for c in plots if c["y_axis"] == 0 or c["x_axis"] == 0]
         assert not bare, f"plots drawn without axes: {bare}"
+        labels = page.evaluate(Y_LABELS)  # what uPlot wrote beside its y ticks
+        repeated = {title: v for title, v in labels.items() if len(set(v)) < len(v)}
+        assert not repeated, f"y tick labels that repeat: {repeated}"
     finally:
         page.close()
