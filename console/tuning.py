@@ -225,13 +225,17 @@ def _unit(label: str) -> str:
     return "" if unit in ("", "–", "-") else unit
 
 
+def _slider_of(path: str) -> ParamSlider | None:
+    return next((s for s in ALL_PARAM_SLIDERS if s.path == path), None)
+
+
 def change_text(path: str, value: object) -> str:
     """One change as the event log says it, e.g. "USBL noise σ = 1.5 m" or "current =
     0.40 m/s towards 326°, 0.00 m/s down"."""
     if path == "current.v_n" and isinstance(value, tuple | list) and len(value) == 3:
         speed, towards, down = CURRENT.from_ned(tuple(float(v) for v in value))
         return f"current = {speed:.2f} m/s towards {towards % 360:.0f}°, {down:.2f} m/s down"
-    slider = next((s for s in ALL_PARAM_SLIDERS if s.path == path), None)
+    slider = _slider_of(path)
     name = CHANGE_NAMES.get(path) or (slider.label.partition(" [")[0] if slider else path)
     unit = _unit(slider.label) if slider else ("m" if path == "guidance.site_n" else "")
     if isinstance(value, float):
@@ -330,12 +334,14 @@ INTRO = (
 
 
 def _gain_changes(candidate: SimParams, defaults: SimParams) -> list[str]:
-    """'k_p 0.3 (0.25)' for each gain that differs from the defaults."""
+    """'k_ω 0.3 (0.25)' for each gain that differs from the defaults, named as its slider."""
     out = []
     for f in dataclasses.fields(candidate.gains):
         a, b = getattr(candidate.gains, f.name), getattr(defaults.gains, f.name)
         if a != b:
-            out.append(f"{f.name} {_num(a)} ({_num(b)})")
+            slider = _slider_of(f"gains.{f.name}")
+            name = slider.label.partition(" [")[0] if slider else f.name
+            out.append(f"{name} {_num(a)} ({_num(b)})")
     return out
 
 

@@ -170,6 +170,7 @@ def test_the_tuning_tab_evaluates_shows_and_marks_stale(view: SessionView) -> No
     assert "Duration [s]: 1e+06 is outside 10 to 200; 200 is used." in panel.status.content
     panel.duration.value = 20.0  # quick: the runs have not converged yet
     view.panel.param_handles["gains.k_p"].value = 0.35
+    view.panel.param_handles["gains.k_omega"].value = 1.5
     clock.run(view, 0.3)
     panel.evaluate_button.value = True  # a click
     panel.evaluate_button.value = True  # a second one while it runs: ignored, and said so
@@ -180,7 +181,8 @@ def test_the_tuning_tab_evaluates_shows_and_marks_stale(view: SessionView) -> No
     assert run_until(view, clock, lambda: job.status().state is JobState.DONE)
     clock.run(view, 0.3)
     table, figure = panel.table.content, panel.figure.content
-    for text in ("session", "defaults", "median", "Within r_safe ± 0.5 m", "k_p 0.35 (0.25)"):
+    for text in ("session", "defaults", "median", "Within r_safe ± 0.5 m", "k_p 0.35 (0.25)",
+                 "k_ω 1.5 (1)"):  # each gain named as its slider  # fmt: skip
         assert text in table, text
     # 20 s is too short to converge: said as such, not as "never"
     assert "Not converged in 20 s" in table and "&gt; 20" in table and "never" not in table
