@@ -61,7 +61,7 @@ def render_replay_status(moment: LoggedMoment, replay: Replay, session: Session)
     last = replay.history.span[1]
     clock = [
         ("replay t", f"{replay.t:.1f} s"),
-        ("of", f"{last:.1f} s"),
+        ("recorded to", f"{last:.1f} s"),
         ("playback", f"{replay.rate:g}× · {'playing' if replay.playing else 'paused'}"),
     ]
     alarms = alarms_at(replay.history.events_until(replay.t))

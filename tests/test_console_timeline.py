@@ -99,6 +99,7 @@ def test_scrubbing_a_session_shows_that_moment_and_pauses_live() -> None:
         replay = view.timeline.replay
         assert session.paused and replay.paused_live
         assert "REPLAY t = 1.5 s · live paused at 6.0 s" in view.panel.status.content
+        assert ">recorded to<" in view.panel.status.content  # a tile named in full
         row = session.log.data[replay.history.row_at(1.5)]
         assert np.allclose(view.scene.auv.position, row[1:4])
         assert not view.scene.handles["diver"].visible  # no drags into the live run
