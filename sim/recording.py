@@ -28,7 +28,6 @@ position covariance is diagonal (diagonal P0 and R, per-axis Q; eq. 3-8), so it 
 
 from __future__ import annotations
 
-import bisect
 import io
 import json
 import math
@@ -164,14 +163,14 @@ class ParamChanges:
         return ParamChanges(tuple(changes) or ((-math.inf, params),))
 
     @cached_property
-    def times(self) -> list[float]:
-        return [t for t, _ in self.changes]
+    def times(self) -> np.ndarray:
+        return np.array([t for t, _ in self.changes])
 
     def at(self, t: float) -> SimParams:
         """Those of the last change before `t` (the earliest kept, for a t before them all)."""
-        return self.changes[max(bisect.bisect_left(self.times, t) - 1, 0)][1]
+        return self.changes[int(self.index(t))][1]
 
-    def index(self, t: np.ndarray) -> np.ndarray:
+    def index(self, t: np.ndarray | float) -> np.ndarray:
         """The index in `changes` of `at` each time in `t`."""
         return np.maximum(np.searchsorted(self.times, t, side="left") - 1, 0)
 
@@ -479,7 +478,7 @@ def error_signals(log: signal_log.Log, settings: ParamChanges) -> dict[str, np.n
         return np.linalg.norm(cols(a) - cols(b), axis=1)
 
     which = settings.index(log.column("t"))
-    site = np.array([p.site for _, p in settings.changes])[which].reshape(-1, 3)
+    site = np.array([p.site for _, p in settings.changes])[which]
     r_safe = np.array([p.guidance.r_safe for _, p in settings.changes])[which]
     bearing = np.arctan2(site[:, 1] - log.column("y"), site[:, 0] - log.column("x"))
     return {
