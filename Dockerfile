@@ -14,6 +14,8 @@ COPY . /app
 RUN pip install --no-cache-dir /app
 
 USER 10001
+# numba's cache of the step's kernels, in the user's home: each worker would compile them (5 s)
+RUN python -c "from sim.loop import load_kernels; load_kernels()"
 EXPOSE 8080
 HEALTHCHECK --interval=30s --timeout=5s --start-period=30s --retries=3 \
     CMD ["python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8080/healthz', timeout=4)"]

@@ -108,9 +108,9 @@ def is_connected(client: viser.ClientHandle) -> bool:
 class ConsoleServer:
     def __init__(self, options: ConsoleOptions) -> None:
         self.options = options
-        from sim import plant_kernel  # numba: here, not in the front, which never steps
+        from sim.loop import load_kernels  # numba: here, not in the front, which never steps
 
-        plant_kernel.load()  # before serving: the first tab's build would wait for it
+        load_kernels()  # before serving: the first tab's build would wait for it
         self.share_requests_refused = 0
         self.ghosts_freed = 0  # sessions or places in line found with their client gone
         self.turned_away = 0  # tabs that found the sessions and the waiting line full

@@ -5,17 +5,20 @@ regulation on SO(3), eq. (25) / (34); inner loop inverting the dynamics, eq. (29
 
 The saturation sigma of eq. (16)-(17) is sigma(x) = x / sqrt(1 + |x|^2) (smooth, odd,
 x^T sigma(x) > 0, |sigma| < 1), so the feedback velocity of (16) never exceeds lambda_p.
+
+The control law itself is compiled (`sim.control_kernel`, the code the loop runs); the
+functions here call it with the params' own types, for the tests and the tools.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
 import numpy as np
 
 from sim.params import Gains, VehicleParams
-from sim.vehicle import model_forces
 
 
 def saturate(x: np.ndarray | float) -> np.ndarray | float:
@@ -48,49 +51,13 @@ def outer_loop(
     R_nb: np.ndarray,
     current_hat_n: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, float]:
-    """(v_d, e_p, gamma_dot) of eq. (35) and (36), with V_c replaced by its estimate.
-
-    Evaluated in {N} and rotated once: sigma(x) depends on x through |x| only, so
-    sigma(R^T x) = R^T sigma(x), and e_p^T R_v^T R_t dp/dgamma = (p - p_d)^T dp_d/dgamma.
-    Written out in floats, as `model_forces` (three times faster than numpy on 3-vectors).
-    """
-    R = R_nb.tolist()
-    d = [a - b for a, b in zip(p_n.tolist(), ref.p_d_n.tolist(), strict=True)]
-    e_p = _transposed_times(R, d)  # (13)
-    lam, k = gains.lambda_p, gains.k_p
-    root = math.sqrt(1.0 + (k / lam) ** 2 * _dot(d, d))
-    feedback = [-k * di / root for di in d]  # -lam sigma(k/lam e), (16)
-    w = [
-        f - c + v
-        for f, c, v in zip(feedback, current_hat_n.tolist(), ref.v_ff_n.tolist(), strict=True)
-    ]
-    v_d = _limit(gains, _transposed_times(R, w))  # (35)
-    coupling = _dot(d, ref.dpd_dgamma_n.tolist())
-    gamma_dot = ref.gamma_dot_d - gains.k_gamma * (
-        gains.rho_gamma * saturate(gains.k_gamma_tilde * ref.gamma_tilde) - coupling
-    )  # (36)
+    """(v_d, e_p, gamma_dot) of eq. (35) and (36), with V_c replaced by its estimate
+    (`sim.control_kernel.outer_loop`, the loop's code)."""
+    v_d, e_p, gamma_dot = kernels().outer_loop(
+        gains.vector, R_nb, p_n, ref.p_d_n, current_hat_n, ref.v_ff_n, ref.dpd_dgamma_n,
+        ref.gamma_dot_d, ref.gamma_tilde,
+    )  # fmt: skip
     return np.array(v_d), np.array(e_p), gamma_dot
-
-
-def _transposed_times(R: list[list[float]], a: list[float]) -> list[float]:
-    """R^T a, R given by its rows."""
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
-    x, y, z = a
-    return [r00 * x + r10 * y + r20 * z, r01 * x + r11 * y + r21 * z, r02 * x + r12 * y + r22 * z]
-
-
-def _dot(a: list[float], b: list[float]) -> float:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _limit(gains: Gains, v_d: list[float]) -> list[float]:
-    """Scale v_d down, keeping its direction, to the vehicle's surge/sway/heave limits.
-    Beyond the paper: (35) alone is unbounded when its feed-forward is (a fast diver or
-    current); the proof of Proposition 1 assumes no limit."""
-    u, v, w = v_d
-    lu, lv, lw = gains.speed_limits
-    excess = max(abs(u) / lu, abs(v) / lv, abs(w) / lw)
-    return [u / excess, v / excess, w / excess] if excess > 1.0 else v_d
 
 
 def path_lyapunov(gains: Gains, e_p: np.ndarray, gamma_tilde: float) -> float:
@@ -105,24 +72,16 @@ def path_lyapunov(gains: Gains, e_p: np.ndarray, gamma_tilde: float) -> float:
 
 
 def attitude_error(gains: Gains, R_nb: np.ndarray, R_d: np.ndarray) -> tuple[np.ndarray, float]:
-    """(R_e, V_Theta): R_e = R_v^T R_d, eq. (21); V_Theta = tr((I - R_e) Q Q^T), eq. (23)/(26)."""
-    R_e = R_nb.T @ R_d
-    q0, q1, q2 = gains.qqt  # Q Q^T is diagonal
-    return R_e, q0 * (1.0 - R_e[0, 0]) + q1 * (1.0 - R_e[1, 1]) + q2 * (1.0 - R_e[2, 2])
+    """(R_e, V_Theta): R_e = R_v^T R_d, eq. (21); V_Theta = tr((I - R_e) Q Q^T), eq. (23)/(26)
+    (`sim.control_kernel.attitude_error`)."""
+    R_e = np.empty((3, 3))
+    return R_e, kernels().attitude_error(gains.vector, R_nb, R_d, R_e)
 
 
 def attitude_loop(gains: Gains, R_e: np.ndarray) -> np.ndarray:
-    """omega_d = K_omega S^{-1}(R_e Q Q^T - Q Q^T R_e^T), eq. (25) / (34).
-
-    With Q Q^T = diag(q), A = R_e Q Q^T has A_ij = R_e,ij q_j and S^{-1}(A - A^T) =
-    (A_21 - A_12, A_02 - A_20, A_10 - A_01).
-    """
-    (_, r01, r02), (r10, _, r12), (r20, r21, _) = R_e.tolist()
-    q0, q1, q2 = gains.qqt
-    k = gains.k_omega
-    return np.array(
-        (k * (r21 * q1 - r12 * q2), k * (r02 * q2 - r20 * q0), k * (r10 * q0 - r01 * q1))
-    )
+    """omega_d = K_omega S^{-1}(R_e Q Q^T - Q Q^T R_e^T), eq. (25) / (34)
+    (`sim.control_kernel.attitude_loop`)."""
+    return np.array(kernels().attitude_loop(gains.vector, R_e))
 
 
 def inner_loop(
@@ -133,15 +92,19 @@ def inner_loop(
     R_nb: np.ndarray,
     nu_d_dot: np.ndarray,
 ) -> np.ndarray:
-    """tau = -K_d e_d [+ M nu_d_dot] + D(nu_r) nu_d + C(nu_r) nu_r + g(eta), eq. (29) / (33).
-
-    The restoring term g(eta) of the nominal model is added (the paper's (10) has none; the
-    plant does). K_d = kd_bandwidth diag(M): each axis of e_d decays at least at
-    kd_bandwidth + D/M, eq. (31)-(32).
-    """
-    nu = nu_r_hat.tolist()
-    forces = model_forces(nominal.plant, nu, R_nb[2].tolist(), nu_d.tolist())
-    tau = forces - gains.kd_bandwidth * nominal.m_diag * (nu_r_hat - nu_d)
-    if gains.use_accel_feedforward:
-        tau = tau + nominal.m_diag * nu_d_dot
+    """tau = -K_d e_d [+ M nu_d_dot] + D(nu_r) nu_d + C(nu_r) nu_r + g(eta), eq. (29) / (33),
+    with the nominal model (`sim.control_kernel.inner_loop`)."""
+    m, _, d_lin, d_quad, net, arm = nominal.plant.columns
+    tau = np.empty(6)
+    kernels().inner_loop(gains.vector, m, d_lin, d_quad, net, arm, nu_d, nu_r_hat, R_nb,
+                         nu_d_dot, tau)  # fmt: skip
     return tau
+
+
+@functools.cache
+def kernels():
+    """sim.control_kernel, imported by the first use: numba is spared to a process that
+    never steps, such as the console's front (sim.guidance imports this module)."""
+    from sim import control_kernel
+
+    return control_kernel

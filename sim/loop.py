@@ -29,16 +29,9 @@ import numpy as np
 
 from sim import commands as cmd
 from sim import streams
-from sim.control import (
-    PathReference,
-    attitude_error,
-    attitude_loop,
-    inner_loop,
-    outer_loop,
-    path_lyapunov,
-)
+from sim.control import PathReference, kernels, path_lyapunov
 from sim.diver import DiverState, clamp_depth, step_diver
-from sim.frames import euler_zyx, quat_to_rot, rot_to_quat, rot_z, rot_zyx
+from sim.frames import euler_zyx, quat_to_rot, rot_to_quat, rot_zyx
 from sim.guidance import (
     GuidanceState,
     advance,
@@ -63,10 +56,8 @@ from sim.tracking import (
     sensor_noise,
     update,
 )
-from sim.vehicle import allocate, rk4_step
+from sim.vehicle import rk4_step
 
-_ZERO6 = np.zeros(6)
-_ZERO6.setflags(write=False)
 MAX_SPEED = 20.0  # m/s or rad/s: beyond this the integration has blown up
 _EPS_T = 1e-9  # s, tolerance of time comparisons on the k dt grid
 
@@ -426,27 +417,28 @@ def control(
     s: SimState, params: SimParams, sensed: Sensed, est: Estimate, guided: Guided
 ) -> Control:
     """Outer loop (35)-(36), attitude loop (21)/(34) to R_d = R_z(psi_ref) (roll and pitch
-    references zero), inner loop (33) on the DVL and the current estimate, allocation."""
-    gains, R_nb = params.gains, sensed.R_nb
-    current_hat = est.observer.current_hat_n
-    v_d, e_p, gamma_dot = outer_loop(gains, guided.ref, sensed.p_n, R_nb, current_hat)
-    if s.guidance.position_mode is not PositionMode.FOLLOW:
-        gamma_dot = 0.0
-    R_e, v_theta = attitude_error(gains, R_nb, rot_z(s.guidance.psi_ref))
-    nu_d = np.concatenate((v_d, attitude_loop(gains, R_e)))
-    nu_r_hat = np.concatenate((sensed.dvl_b - R_nb.T @ current_hat, sensed.omega_b))
-    nu_d_dot = _filtered_rate(params, s, nu_d)
-    tau_cmd = inner_loop(params.nominal, gains, nu_d, nu_r_hat, R_nb, nu_d_dot)
-    thrust, tau, ratio = allocate(params.vehicle, tau_cmd)
+    references zero), inner loop (33) on the DVL and the current estimate, allocation: one
+    call of the compiled stage (`sim.control_kernel.control_stage`)."""
+    ref, vp, kernel = guided.ref, params.vehicle, kernels()
+    m, _, d_lin, d_quad, net, arm = params.nominal.plant.columns
+    out = np.empty(kernel.OUT_SIZE)
+    gamma_dot, v_theta, ratio = kernel.control_stage(
+        params.gains.vector, m, d_lin, d_quad, net, arm, vp.allocation_pinv, vp.allocation,
+        vp.thruster_max_n, vp.thruster_min_n, params.dt,
+        sensed.p_n, sensed.R_nb, sensed.dvl_b, sensed.omega_b, est.observer.current_hat_n,
+        ref.p_d_n, ref.v_ff_n, ref.dpd_dgamma_n, ref.gamma_dot_d, ref.gamma_tilde,
+        s.guidance.position_mode is PositionMode.FOLLOW, s.guidance.psi_ref,
+        s.nu_d_prev, s.nu_d_dot, s.k == 0, out,
+    )  # fmt: skip
     return Control(
-        e_p=e_p,
+        e_p=out[kernel.E_P : kernel.R_E],
         gamma_dot=gamma_dot,
-        R_e=R_e,
+        R_e=out[kernel.R_E : kernel.NU_D].reshape(3, 3),
         v_theta=v_theta,
-        nu_d=nu_d,
-        nu_d_dot=nu_d_dot,
-        thrust=thrust,
-        tau=tau,
+        nu_d=out[kernel.NU_D : kernel.NU_D_DOT],
+        nu_d_dot=out[kernel.NU_D_DOT : kernel.THRUST],
+        thrust=out[kernel.THRUST : kernel.TAU],
+        tau=out[kernel.TAU :],
         saturation=ratio,
     )
 
@@ -511,15 +503,11 @@ def _outputs(
     )
 
 
-def _filtered_rate(params: SimParams, s: SimState, nu_d: np.ndarray) -> np.ndarray:
-    """nu_d_dot for the M nu_d_dot term of (29), low-passed with accel_filter_s: nu_d jumps
-    at each fix (the diver estimate does), and a raw finite difference would kick tau."""
-    if not params.gains.use_accel_feedforward:
-        return _ZERO6
-    if s.k == 0:
-        return np.zeros(6)
-    raw = (nu_d - s.nu_d_prev) / params.dt
-    return s.nu_d_dot + (params.dt / params.gains.accel_filter_s) * (raw - s.nu_d_dot)
+def load_kernels() -> None:
+    """Compile the step's kernels (sim.plant_kernel, sim.control_kernel), or load them from
+    numba's cache, now: a server does this before it serves, not in a tab's first step."""
+    params = SimParams()
+    step(init_state(params), None, params)
 
 
 def fault_of(x: np.ndarray, v_r_hat: np.ndarray, current_hat_n: np.ndarray) -> str | None:

@@ -261,6 +261,26 @@ class Gains:
     def qqt_matrix(self) -> np.ndarray:
         return _frozen(np.diag(self.qqt))
 
+    @cached_property
+    def vector(self) -> np.ndarray:
+        """The controller's gains as one array, as the compiled control stage takes them
+        (`sim.control_kernel`, whose G_* constants name its entries)."""
+        return _frozen(
+            (
+                self.lambda_p,
+                self.k_p,
+                self.k_gamma,
+                self.rho_gamma,
+                self.k_gamma_tilde,
+                *self.qqt,
+                self.k_omega,
+                self.kd_bandwidth,
+                *self.speed_limits,
+                float(self.use_accel_feedforward),
+                self.accel_filter_s,
+            )
+        )
+
 
 class PositionMode(StrEnum):
     """R1 and R2 of the cooperation architecture (paper, Section III-A)."""

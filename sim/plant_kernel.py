@@ -26,7 +26,7 @@ def columns(plants: Sequence[PlantCoefficients]) -> tuple[np.ndarray, ...]:
     return tuple(np.concatenate(parts, axis=-1) for parts in zip(*per_plant, strict=True))
 
 
-def _jit(fn):
+def jit(fn):
     """numba.njit(cache=True): compiled once, then loaded from __pycache__ next to this file
     or, where that is read-only, from the user's cache (~/.cache/numba, NUMBA_CACHE_DIR). With
     no writable cache directory at all numba raises; then compile in each process instead."""
@@ -36,7 +36,7 @@ def _jit(fn):
         return numba.njit(fn)
 
 
-@_jit
+@jit
 def rk4_kernel(x, tau, current, dt, m, m_inv, d_lin, d_quad, net, arm):
     """x (13, B) after one classical RK4 step dt (B,) of each run, with tau (6, B) and V_c
     (3, B) held; the quaternion renormalised so that R_nb stays in SO(3). Plant
@@ -61,11 +61,10 @@ def rk4_kernel(x, tau, current, dt, m, m_inv, d_lin, d_quad, net, arm):
     return x1
 
 
-@_jit
+@jit
 def _derivative(x, tau, cur, m, m_inv, dl, dq, nw, arm, b, out):
     """sim.vehicle.derivative (model_forces with nu_damped = nu) at x (13,) for run b (the
     column of the (n, B) arguments), into out (13,): (9a), (9b) and (10) plus g(eta)."""
-    gx, gy, gz = arm[0, b], arm[1, b], arm[2, b]
     qw, qx, qy, qz = x[3], x[4], x[5], x[6]
     u, v, w, p, q, r = x[7], x[8], x[9], x[10], x[11], x[12]
     # R_nb from the quaternion; its last row is d = R^T e_z, the {N} down axis in {B}
@@ -85,27 +84,28 @@ def _derivative(x, tau, cur, m, m_inv, dl, dq, nw, arm, b, out):
     out[4] = 0.5 * (qw * p + qy * r - qz * q)
     out[5] = 0.5 * (qw * q + qz * p - qx * r)
     out[6] = 0.5 * (qw * r + qx * q - qy * p)
-    # (10): nu_dot = M^-1 (tau - C nu - D nu - g), C nu + D nu + g as in model_forces
-    a1, a2, a3 = m[0, b] * u, m[1, b] * v, m[2, b] * w
-    b1, b2, b3 = m[3, b] * p, m[4, b] * q, m[5, b] * r
-    f = (
-        q * a3 - r * a2 + (dl[0, b] + dq[0, b] * abs(u)) * u - nw * dx,
-        r * a1 - p * a3 + (dl[1, b] + dq[1, b] * abs(v)) * v - nw * dy,
-        p * a2 - q * a1 + (dl[2, b] + dq[2, b] * abs(w)) * w - nw * dz,
-        v * a3 - w * a2 + q * b3 - r * b2 + (dl[3, b] + dq[3, b] * abs(p)) * p + gz * dy - gy * dz,
-        w * a1 - u * a3 + r * b1 - p * b3 + (dl[4, b] + dq[4, b] * abs(q)) * q + gx * dz - gz * dx,
-        u * a2 - v * a1 + p * b2 - q * b1 + (dl[5, b] + dq[5, b] * abs(r)) * r + gy * dx - gx * dy,
-    )
+    nu = x[7:13]
+    f = forces(m, dl, dq, nw, arm, b, nu, (dx, dy, dz), nu)  # (10): M^-1 (tau - C nu - D nu - g)
     for i in range(6):
         out[7 + i] = m_inv[i, b] * (tau[i, b] - f[i])
 
 
-def load() -> None:
-    """Compile the kernel, or load it from the cache, now (1.5 s, or 0.23 s, on the 2-core
-    reference machine: bench/bench_batch.py --cold): a server does this before it serves,
-    not in a tab's first step."""
-    x = np.zeros((13, 1))
-    x[3] = 1.0
-    one = np.ones((6, 1))
-    rk4_kernel(x, np.zeros((6, 1)), np.zeros((3, 1)), np.array([0.01]), one, one, one, one,
-               np.zeros(1), np.zeros((3, 1)))  # fmt: skip
+@jit
+def forces(m, dl, dq, nw, arm, b, nu, down, nu_damped):
+    """sim.vehicle.model_forces for run b: C(nu) nu + D(nu) nu_damped + g(eta), with down =
+    R^T e_z; the plant (nu_damped = nu) and the inner loop (nu_damped = nu_d) call it."""
+    gx, gy, gz = arm[0, b], arm[1, b], arm[2, b]
+    u, v, w, p, q, r = nu[0], nu[1], nu[2], nu[3], nu[4], nu[5]
+    n1, n2, n3 = nu_damped[0], nu_damped[1], nu_damped[2]
+    n4, n5, n6 = nu_damped[3], nu_damped[4], nu_damped[5]
+    dx, dy, dz = down[0], down[1], down[2]
+    a1, a2, a3 = m[0, b] * u, m[1, b] * v, m[2, b] * w
+    b1, b2, b3 = m[3, b] * p, m[4, b] * q, m[5, b] * r
+    return (
+        q * a3 - r * a2 + (dl[0, b] + dq[0, b] * abs(u)) * n1 - nw * dx,
+        r * a1 - p * a3 + (dl[1, b] + dq[1, b] * abs(v)) * n2 - nw * dy,
+        p * a2 - q * a1 + (dl[2, b] + dq[2, b] * abs(w)) * n3 - nw * dz,
+        v * a3 - w * a2 + q * b3 - r * b2 + (dl[3, b] + dq[3, b] * abs(p)) * n4 + gz * dy - gy * dz,
+        w * a1 - u * a3 + r * b1 - p * b3 + (dl[4, b] + dq[4, b] * abs(q)) * n5 + gx * dz - gz * dx,
+        u * a2 - v * a1 + p * b2 - q * b1 + (dl[5, b] + dq[5, b] * abs(r)) * n6 + gy * dx - gx * dy,
+    )

@@ -142,35 +142,16 @@ def _compiled_rk4():
 
 
 def allocate(vp: VehicleParams, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Thrust allocation f = B^+ tau within the thruster limits.
+    """Thrust allocation f = B^+ tau within the thruster limits, moments first
+    (`sim.control_kernel.allocate`). Returns (thruster forces f (8,), applied wrench B f (6,),
+    saturation ratio >= 0 of the commanded thrusts to their limits; above 1 the command was
+    cut)."""
+    from sim.control import kernels
 
-    When a thruster would pass its limit, the moments are kept and only the forces are
-    scaled down (attitude first: the restoring moment alone cannot hold the vehicle level
-    against Munk moments); if the moments alone are infeasible they are scaled too.
-
-    Returns (thruster forces f (8,), applied wrench B f (6,), saturation ratio >= 0 of the
-    commanded thrusts to their limits; above 1 the command was cut).
-    """
-    f = vp.allocation_pinv @ tau
-    ratio = _limit_ratio(vp, f)
-    if ratio <= 1.0:
-        return f, vp.allocation @ f, ratio
-    f_moment = vp.allocation_pinv[:, 3:] @ tau[3:]
-    moment_ratio = _limit_ratio(vp, f_moment)
-    if moment_ratio >= 1.0:
-        f = f_moment / moment_ratio
-    else:
-        f_force = f - f_moment
-        room = np.where(f_force > 0, vp.thruster_max_n - f_moment, vp.thruster_min_n - f_moment)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            scales = np.where(f_force != 0.0, room / f_force, np.inf)
-        f = f_moment + min(1.0, float(scales.min())) * f_force
-    return f, vp.allocation @ f, ratio
-
-
-def _limit_ratio(vp: VehicleParams, f: np.ndarray) -> float:
-    forces = f.tolist()
-    return max(max(forces) / vp.thruster_max_n, min(forces) / vp.thruster_min_n, 0.0)
+    f, applied = np.empty(8), np.empty(6)
+    ratio = kernels().allocate(vp.allocation_pinv, vp.allocation, vp.thruster_max_n,
+                               vp.thruster_min_n, np.asarray(tau, float), f, applied)  # fmt: skip
+    return f, applied, ratio
 
 
 def kinetic_energy(vp: VehicleParams, nu_r: np.ndarray) -> float:

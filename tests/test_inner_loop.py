@@ -105,18 +105,43 @@ def test_the_m_nu_d_dot_feedforward_of_eq29_removes_the_lag_of_eq33():
 
 
 def test_the_feedforward_rate_is_the_low_passed_rate_of_nu_d():
-    """sim.loop._filtered_rate: a ramp nu_d = a t gives a rate that approaches a as
+    """sim.control_kernel.filtered_rate: a ramp nu_d = a t gives a rate that approaches a as
     1 - (1 - dt/accel_filter_s)^k, and zero when the option is off."""
-    from sim.loop import _filtered_rate, init_state
+    from sim.control_kernel import filtered_rate
+
+    def rate_of(params, nu_d, nu_d_prev, rate_prev, first):
+        rate = np.empty(6)
+        filtered_rate(params.gains.vector, params.dt, nu_d, nu_d_prev, rate_prev, first, rate)
+        return rate
 
     params = with_changes(preset("paper").params, {"gains.use_accel_feedforward": True})
     slope = np.array([0.1, -0.2, 0.05, 0.0, 0.01, -0.3])
-    s = init_state(params)
+    nu_d_prev, rate = np.zeros(6), np.zeros(6)
     for k in range(400):
         nu_d = slope * k * params.dt
-        rate = _filtered_rate(params, s, nu_d)
-        s = s._replace(k=k + 1, nu_d_prev=nu_d, nu_d_dot=rate)
+        rate = rate_of(params, nu_d, nu_d_prev, rate, k == 0)
+        nu_d_prev = nu_d
     decay = (1.0 - params.dt / params.gains.accel_filter_s) ** 399
     assert np.allclose(rate, slope * (1.0 - decay), rtol=1e-9)
     off = preset("paper").params
-    assert not _filtered_rate(off, s, slope).any()
+    assert not rate_of(off, slope, nu_d_prev, rate, False).any()
+
+
+def test_the_kernels_read_each_gain_by_its_own_name():
+    """Gains.vector is in the order of sim.control_kernel's G_* names: every gain distinct,
+    each name finds its own value (a swapped pair of gains would fail here)."""
+    from sim import control_kernel as kernel
+
+    gains = Gains(
+        lambda_p=0.51, k_p=0.26, k_gamma=0.052, rho_gamma=2.1, k_gamma_tilde=2.2,
+        qqt=(1.1, 1.6, 2.3), k_omega=1.3, kd_bandwidth=4.4, use_accel_feedforward=True,
+        speed_limits=(0.71, 0.52, 0.73), accel_filter_s=0.55,
+    )  # fmt: skip
+    by_name = {
+        "G_LAMBDA_P": 0.51, "G_K_P": 0.26, "G_K_GAMMA": 0.052, "G_RHO_GAMMA": 2.1,
+        "G_K_GAMMA_TILDE": 2.2, "G_Q0": 1.1, "G_Q1": 1.6, "G_Q2": 2.3, "G_K_OMEGA": 1.3,
+        "G_KD_BANDWIDTH": 4.4, "G_LIMIT_U": 0.71, "G_LIMIT_V": 0.52, "G_LIMIT_W": 0.73,
+        "G_FEEDFORWARD": 1.0, "G_ACCEL_FILTER_S": 0.55,
+    }  # fmt: skip
+    assert len(gains.vector) == len(by_name)
+    assert {name: float(gains.vector[getattr(kernel, name)]) for name in by_name} == by_name
