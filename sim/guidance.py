@@ -25,10 +25,14 @@ Transitions are bumpless (beyond the paper): at a mode change the jumps between 
 the new reference position and velocity become an offset that decays as a critically damped
 second-order system (time constant blend_time, rate at most TRANSITION_SPEED), so p_d and
 its rate stay continuous; the heading reference slews at heading_rate_max.
+
+The path reference and the heading target are compiled (`sim.guidance_kernel`, the code the
+loop runs); the functions here call it with the params' own types.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -40,18 +44,15 @@ from sim.frames import wrap_angle
 from sim.params import (
     GuidanceParams,
     HeadingMode,
-    PathAnchor,
-    PathShape,
     PositionMode,
-    TargetFrame,
 )
 
 TRANSITION_SPEED = 0.3  # m/s, the fastest a transition offset shrinks
 MIN_COURSE_SPEED = 0.1  # m/s: slower than this a course is not defined
-_MIN_BEARING_DISTANCE = 0.5  # m: closer than this a bearing is not defined; hold heading
+MIN_BEARING_DISTANCE = 0.5  # m: closer than this a bearing is not defined; hold heading
 _ZERO = np.zeros(3)
 _ZERO.setflags(write=False)
-Vector = np.ndarray | Sequence[float]  # an {N} vector: the path reference passes floats
+Vector = np.ndarray | Sequence[float]  # an {N} vector
 
 
 class GuidanceState(NamedTuple):
@@ -69,40 +70,18 @@ class GuidanceState(NamedTuple):
 
 def ellipse_point(a: float, b: float, gamma: float) -> tuple[np.ndarray, np.ndarray]:
     """p_d^t(gamma) = [a cos gamma, b sin gamma, 0] and its derivative in gamma."""
-    p, dp = _ellipse(a, b, gamma)
+    p, dp = kernels().ellipse(a, b, gamma)
     return np.array(p), np.array(dp)
-
-
-def _ellipse(a: float, b: float, gamma: float) -> tuple[list[float], list[float]]:
-    c, s = math.cos(gamma), math.sin(gamma)
-    return [a * c, b * s, 0.0], [-a * s, b * c, 0.0]
 
 
 def path_axes(gp: GuidanceParams) -> tuple[float, float]:
     """Semi-axes (a, b) of the path along {T}'s x and y (a = b = r_safe for the circle)."""
-    if gp.path_shape is PathShape.ELLIPSE:
-        return gp.ellipse_axes
-    return gp.r_safe, gp.r_safe
+    return gp.axes
 
 
-def yaw_rotate(psi: float, a: np.ndarray) -> np.ndarray:
+def yaw_rotate(psi: float, a: Vector) -> np.ndarray:
     """R_z(psi) a (frames.rot_z), written out: R_t of the target frame."""
-    return np.array(_yaw_rotated(psi, a))
-
-
-def _yaw_rotated(psi: float, a) -> list[float]:
-    c, s = math.cos(psi), math.sin(psi)
-    return [c * a[0] - s * a[1], s * a[0] + c * a[1], a[2]]
-
-
-def frame_rate(gp: GuidanceParams, psi_t: float, v_t_n: Vector) -> float:
-    """w_t (about the vertical, rad/s): {T} turns towards the swimming direction."""
-    if gp.target_frame is TargetFrame.NORTH:
-        return 0.0
-    if math.hypot(v_t_n[0], v_t_n[1]) <= gp.frame_min_speed:
-        return 0.0
-    error = wrap_angle(math.atan2(v_t_n[1], v_t_n[0]) - psi_t)
-    return min(max(error / gp.frame_time_s, -gp.frame_rate_max), gp.frame_rate_max)
+    return np.array(kernels().yaw_rotated(psi, float(a[0]), float(a[1]), float(a[2])))
 
 
 def start_gamma(
@@ -110,20 +89,9 @@ def start_gamma(
 ) -> float:
     """gamma of the path point on the ray from the diver to p_n (on the circle, the point
     closest to p_n): where following starts (paper Fig. 6, phase 1)."""
-    a, b = path_axes(gp)
-    dx, dy = _in_target_frame(psi_t, p_n[0] - p_t_hat_n[0], p_n[1] - p_t_hat_n[1])
-    return _ray_angle(a, b, dx, dy, fallback)
-
-
-def _in_target_frame(psi_t: float, x: float, y: float) -> tuple[float, float]:
-    """R_t^T [x, y]: a horizontal vector of {N} in {T}."""
-    c, s = math.cos(psi_t), math.sin(psi_t)
-    return c * x + s * y, -s * x + c * y
-
-
-def _ray_angle(a: float, b: float, dx: float, dy: float, fallback: float) -> float:
-    """gamma of the ellipse point on the ray along (dx, dy) in {T}; `fallback` at zero."""
-    return math.atan2(a * dy, b * dx) if dx * dx + dy * dy > 1e-12 else fallback
+    k = kernels()
+    dx, dy = k.in_target_frame(psi_t, float(p_n[0] - p_t_hat_n[0]), float(p_n[1] - p_t_hat_n[1]))
+    return k.ray_angle(*gp.axes, dx, dy, fallback)
 
 
 def site_gamma(
@@ -154,34 +122,13 @@ def ray_gamma(
     |v_t| / (2 r_reg) on the circle) when the diver swims over the site, where the point is
     undefined; 25 m from the site and r_reg = 4 m it differs by 2.5 %. r_reg = 0 is exact,
     and gives rate 0 with the diver right over the site (where it would be 0/0).
+    (`sim.guidance_kernel.ray_gamma`.)
     """
     a, b = axes
-    dx, dy = _in_target_frame(psi_t, site_n[0] - p_t_n[0], site_n[1] - p_t_n[1])
-    vx, vy = _in_target_frame(psi_t, v_t_n[0], v_t_n[1])
-    ddx, ddy = -vx + w_t * dy, -vy - w_t * dx
-    bx, ay = b * dx, a * dy
-    den = bx * bx + ay * ay + a * b * r_reg * r_reg
-    rate = a * b * (dx * ddy - dy * ddx) / den if den > 1e-12 else 0.0
-    return _ray_angle(a, b, dx, dy, fallback), rate
-
-
-def desired_gamma(
-    gp: GuidanceParams,
-    gs: GuidanceState,
-    site_n: Vector,
-    p_t_hat_n: Vector,
-    v_t_hat_n: Vector,
-    w_t: float,
-) -> tuple[float, float]:
-    """(gamma_d, gamma_dot_d) of the configured anchor; the orbit has no place to settle
-    at (gamma_d = gamma) and moves on at orbit_rate."""
-    if gp.path_anchor is PathAnchor.FIXED:
-        return math.radians(gp.anchor_deg), 0.0
-    if gp.path_anchor is PathAnchor.ORBIT:
-        return gs.gamma, gp.orbit_rate
-    return ray_gamma(
-        site_n, p_t_hat_n, v_t_hat_n, gs.gamma, gp.site_rate_radius, path_axes(gp), gs.psi_t, w_t
-    )
+    return kernels().ray_gamma(
+        np.asarray(site_n, float), np.asarray(p_t_n, float), np.asarray(v_t_n, float),
+        fallback, r_reg, a, b, psi_t, w_t,
+    )  # fmt: skip
 
 
 def initial_guidance(
@@ -240,34 +187,24 @@ def path_reference(
     p_t_hat_n: np.ndarray,
     v_t_hat_n: np.ndarray,
 ) -> PathReference:
-    """The reference of the outer loop in the current position mode."""
-    if gs.position_mode is not PositionMode.FOLLOW:
-        return PathReference(
-            p_d_n=gs.goal_n + gs.offset_n,
-            v_ff_n=gs.offset_rate_n,
-            dpd_dgamma_n=_ZERO,
-            gamma_dot_d=0.0,
-            gamma_tilde=0.0,
-        )
-    p_t, v_t = p_t_hat_n.tolist(), v_t_hat_n.tolist()  # floats: a third of numpy's time
-    w_t = frame_rate(gp, gs.psi_t, v_t)
-    gamma_d, gamma_dot_d = desired_gamma(gp, gs, site_n.tolist(), p_t, v_t, w_t)
-    p_rel, dp_dgamma = _ellipse(*path_axes(gp), gs.gamma)
-    if gp.target_frame is TargetFrame.NORTH:  # R_t = I and w_t = 0: nothing to turn
-        turn = [0.0, 0.0, 0.0]
-    else:
-        p_rel, dp_dgamma = _yaw_rotated(gs.psi_t, p_rel), _yaw_rotated(gs.psi_t, dp_dgamma)
-        turn = [-w_t * p_rel[1], w_t * p_rel[0], 0.0]  # R_t S(w_t) p_d^t
-    offset, offset_rate = gs.offset_n.tolist(), gs.offset_rate_n.tolist()
-    p_d = [p_t[i] + p_rel[i] + offset[i] for i in range(3)]  # (11)
-    v_ff = [
-        v_t[i] + dp_dgamma[i] * gamma_dot_d + turn[i] + offset_rate[i] for i in range(3)
-    ]  # (12) at gamma_dot_d
-    gamma_tilde = wrap_angle(gs.gamma - gamma_d)  # (15a) on the closed path
+    """The reference of the outer loop in the current position mode: (11)-(12) and (15a) on
+    the path in FOLLOW, the goal in HOLD and GO_TO (`sim.guidance_kernel.path_reference`)."""
+    k = kernels()
+    out = np.empty(k.REFERENCE_SIZE)
+    gamma_dot_d, gamma_tilde, w_t = k.path_reference(
+        gp.vector, gs.position_mode is PositionMode.FOLLOW, gs.gamma, gs.psi_t, gs.goal_n,
+        gs.offset_n, gs.offset_rate_n, np.asarray(site_n, float), p_t_hat_n, v_t_hat_n, out,
+    )  # fmt: skip
+    return reference_of(out, gamma_dot_d, gamma_tilde, w_t)
+
+
+def reference_of(out: np.ndarray, gamma_dot_d: float, gamma_tilde: float, w_t: float):
+    """The PathReference the compiled path reference wrote into `out`."""
+    k = kernels()
     return PathReference(
-        p_d_n=np.array(p_d),
-        v_ff_n=np.array(v_ff),
-        dpd_dgamma_n=np.array(dp_dgamma),
+        p_d_n=out[k.P_D : k.V_FF],
+        v_ff_n=out[k.V_FF : k.DPD_DGAMMA],
+        dpd_dgamma_n=out[k.DPD_DGAMMA : k.REFERENCE_SIZE],
         gamma_dot_d=gamma_dot_d,
         gamma_tilde=gamma_tilde,
         w_t=w_t,
@@ -306,37 +243,15 @@ def heading_target(
     p_t_hat_n: Vector,
     site_n: Vector,
 ) -> float:
-    """The heading the current R3 mode asks for (before slewing)."""
-    hold = gs.psi_ref
-    if gs.heading_mode is HeadingMode.FACE_SITE:
-        return _bearing(p_n, site_n, hold)
-    if gs.heading_mode is HeadingMode.FACE_DIVER:
-        return _bearing(p_n, p_t_hat_n, hold)
-    if gs.heading_mode is HeadingMode.ALONG_TRACK:
-        return _course(v_ground_n, hold)
-    # AUTO: towards p_d when far from it, facing the site near it, blended between;
-    # VELOCITY_THEN_SITE: along the velocity over ground when far (towards p_d when slow)
-    distance = math.dist(p_n, p_d_n)
-    facing = _bearing(p_n, site_n, hold)
-    approach = _bearing(p_n, p_d_n, facing)
-    if gs.heading_mode is HeadingMode.VELOCITY_THEN_SITE:
-        approach = _course(v_ground_n, approach)
-    w = min(max((distance - gp.near_distance) / gp.near_distance, 0.0), 1.0)
-    return wrap_angle(facing + w * wrap_angle(approach - facing))
+    """The heading the current R3 mode asks for (before slewing;
+    `sim.guidance_kernel.heading_target`)."""
+    return kernels().heading_target(
+        gp.vector, HEADING_CODES[gs.heading_mode], gs.psi_ref,
+        *(np.asarray(v, float) for v in (p_n, p_d_n, v_ground_n, p_t_hat_n, site_n)),
+    )  # fmt: skip
 
 
-def _course(v_ground_n: Vector, fallback: float) -> float:
-    """Direction of the velocity over ground; `fallback` below MIN_COURSE_SPEED."""
-    if math.hypot(v_ground_n[0], v_ground_n[1]) <= MIN_COURSE_SPEED:
-        return fallback
-    return math.atan2(v_ground_n[1], v_ground_n[0])
-
-
-def _bearing(from_n: Vector, to_n: Vector, fallback: float) -> float:
-    dx, dy = to_n[0] - from_n[0], to_n[1] - from_n[1]
-    if dx * dx + dy * dy < _MIN_BEARING_DISTANCE**2:
-        return fallback
-    return math.atan2(dy, dx)
+HEADING_CODES = {mode: i for i, mode in enumerate(HeadingMode)}  # the kernel's heading codes
 
 
 def advance(
@@ -364,3 +279,12 @@ def advance(
         v_ff_last_n=ref.v_ff_n,
         psi_t=wrap_angle(gs.psi_t + ref.w_t * dt),
     )
+
+
+@functools.cache
+def kernels():
+    """sim.guidance_kernel, imported by the first use: numba is spared to a process that
+    never steps, such as the console's front."""
+    from sim import guidance_kernel
+
+    return guidance_kernel

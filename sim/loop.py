@@ -29,18 +29,20 @@ import numpy as np
 
 from sim import commands as cmd
 from sim import streams
-from sim.control import PathReference, kernels, path_lyapunov
+from sim.control import PathReference, path_lyapunov
+from sim.control import kernels as control_kernels
 from sim.diver import DiverState, clamp_depth, step_diver
 from sim.frames import euler_zyx, quat_to_rot, rot_to_quat, rot_zyx
 from sim.guidance import (
+    HEADING_CODES,
     GuidanceState,
     advance,
-    heading_target,
     initial_guidance,
-    path_reference,
+    reference_of,
     site_point,
     switch_position_mode,
 )
+from sim.guidance import kernels as guidance_kernels
 from sim.localisation import measure, period
 from sim.observer import ObserverState, step_observer
 from sim.ocean import initial_current, step_current
@@ -397,20 +399,17 @@ def estimate(s: SimState, params: SimParams, sensed: Sensed) -> Estimate:
 
 
 def guide(s: SimState, params: SimParams, sensed: Sensed, est: Estimate) -> Guided:
-    """The path reference of the position mode and the heading target of the R3 mode."""
-    gp = params.guidance
-    ref = path_reference(gp, s.guidance, params.site, est.p_t_hat, est.v_t_hat)
-    v_ground_n = sensed.R_nb @ sensed.dvl_b
-    psi_target = heading_target(  # in floats: math.dist takes 4 us on arrays, 0.8 on lists
-        gp,
-        s.guidance,
-        sensed.p_n.tolist(),
-        ref.p_d_n.tolist(),
-        v_ground_n.tolist(),
-        est.p_t_hat.tolist(),
-        params.site.tolist(),
-    )
-    return Guided(ref=ref, psi_target=psi_target)
+    """The path reference of the position mode and the heading target of the R3 mode: one
+    call of the compiled stage (`sim.guidance_kernel.guide_stage`)."""
+    gs = s.guidance
+    out = np.empty(guidance_kernels().REFERENCE_SIZE)
+    gamma_dot_d, gamma_tilde, w_t, psi_target = guidance_kernels().guide_stage(
+        params.guidance.vector, gs.position_mode is PositionMode.FOLLOW,
+        HEADING_CODES[gs.heading_mode], gs.gamma, gs.psi_t, gs.psi_ref, gs.goal_n,
+        gs.offset_n, gs.offset_rate_n, params.site, est.p_t_hat, est.v_t_hat,
+        sensed.p_n, sensed.R_nb, sensed.dvl_b, out,
+    )  # fmt: skip
+    return Guided(ref=reference_of(out, gamma_dot_d, gamma_tilde, w_t), psi_target=psi_target)
 
 
 def control(
@@ -419,7 +418,7 @@ def control(
     """Outer loop (35)-(36), attitude loop (21)/(34) to R_d = R_z(psi_ref) (roll and pitch
     references zero), inner loop (33) on the DVL and the current estimate, allocation: one
     call of the compiled stage (`sim.control_kernel.control_stage`)."""
-    ref, vp, kernel = guided.ref, params.vehicle, kernels()
+    ref, vp, kernel = guided.ref, params.vehicle, control_kernels()
     m, _, d_lin, d_quad, net, arm = params.nominal.plant.columns
     out = np.empty(kernel.OUT_SIZE)
     gamma_dot, v_theta, ratio = kernel.control_stage(

@@ -348,6 +348,32 @@ class GuidanceParams:
     alarm_far_m: Annotated[float, _in(1.0, 500.0, "m, too far beyond it")] = 15.0
     alarm_contact_lost_s: Annotated[float, _in(0.5, 600.0, "s without an accepted fix")] = 5.0
 
+    @cached_property
+    def axes(self) -> tuple[float, float]:
+        """Semi-axes (a, b) of the path along {T}'s x and y (a = b = r_safe for the circle)."""
+        if self.path_shape is PathShape.ELLIPSE:
+            return tuple(self.ellipse_axes)
+        return self.r_safe, self.r_safe
+
+    @cached_property
+    def vector(self) -> np.ndarray:
+        """What the compiled guidance (`sim.guidance_kernel`, whose P_* constants name the
+        entries) takes of these params, as one array; the anchor as its index in PathAnchor."""
+        return _frozen(
+            (
+                float(self.target_frame is TargetFrame.DIVER),
+                self.frame_min_speed,
+                self.frame_time_s,
+                self.frame_rate_max,
+                tuple(PathAnchor).index(self.path_anchor),
+                math.radians(self.anchor_deg),
+                self.orbit_rate,
+                self.site_rate_radius,
+                *self.axes,
+                self.near_distance,
+            )
+        )
+
     def __post_init__(self):
         closest = self.r_safe - self.alarm_close_margin
         if self.path_shape is PathShape.ELLIPSE and min(self.ellipse_axes) < closest:

@@ -9,7 +9,7 @@ import pytest
 from sim.batch import run_batch
 from sim.config import preset, with_changes
 from sim.guidance import heading_target, initial_guidance
-from sim.params import GuidanceParams, HeadingMode
+from sim.params import GuidanceParams, HeadingMode, PathAnchor, PathShape, TargetFrame
 from sim.runner import run
 
 PAPER = preset("paper").params
@@ -107,3 +107,24 @@ def test_the_diver_right_over_the_site_without_regulariser_is_no_fault():
     (batch,) = run_batch([params])
     assert batch.error is None and np.isfinite(batch.log.rows()).all()
     np.testing.assert_allclose(run(params).rows(), batch.log.rows(), rtol=1e-9, atol=1e-9)
+
+
+def test_the_kernels_read_each_guidance_param_by_its_own_name():
+    """GuidanceParams.vector is in the order of sim.guidance_kernel's P_* names: every
+    entry distinct, each name finds its own value (a swapped pair would fail here)."""
+    from sim import guidance_kernel as kernel
+
+    gp = GuidanceParams(
+        target_frame=TargetFrame.DIVER, frame_min_speed=0.07, frame_time_s=11.0,
+        frame_rate_max=0.21, path_anchor=PathAnchor.ORBIT, anchor_deg=45.0, orbit_rate=0.06,
+        site_rate_radius=4.5, path_shape=PathShape.ELLIPSE, ellipse_axes=(6.5, 5.5),
+        near_distance=2.5,
+    )  # fmt: skip
+    by_name = {
+        "P_DIVER_FRAME": 1.0, "P_FRAME_MIN_SPEED": 0.07, "P_FRAME_TIME_S": 11.0,
+        "P_FRAME_RATE_MAX": 0.21, "P_ANCHOR": float(kernel.ANCHOR_ORBIT),
+        "P_ANCHOR_RAD": math.radians(45.0), "P_ORBIT_RATE": 0.06, "P_SITE_RATE_RADIUS": 4.5,
+        "P_AXIS_A": 6.5, "P_AXIS_B": 5.5, "P_NEAR_DISTANCE": 2.5,
+    }  # fmt: skip
+    assert len(gp.vector) == len(by_name)
+    assert {name: float(gp.vector[getattr(kernel, name)]) for name in by_name} == by_name
