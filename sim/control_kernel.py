@@ -1,12 +1,14 @@
 """The scalar loop's control stage, compiled (numba): outer loop (35)-(36), attitude loop
-(21)/(26)/(34), inner loop (33) and thrust allocation, written out in floats.
+(21)/(26)/(34), inner loop (33) and thrust allocation, and the current observer (Section
+V-D), written out in floats.
 
-This is the scalar loop's only copy of the control law: `sim.control`'s functions and
-`sim.vehicle.allocate` call these kernels, so the functions the tests prove (Lyapunov
-decrease, convergence, the moments kept under saturation) are the code the loop runs.
-The batch engine (`sim.batch`) is the other copy, along the runs in numpy;
-tests/test_batch.py checks that the two agree. In the loop, `control_stage` is one call
-(7 µs against 43 µs for the same stage in Python floats and numpy on 3-vectors).
+This is the scalar loop's only copy of the control law: `sim.control`'s functions,
+`sim.vehicle.allocate` and `sim.observer.step_observer` call these kernels, so the
+functions the tests prove (Lyapunov decrease, convergence, the moments kept under
+saturation) are the code the loop runs. The batch engine (`sim.batch`) is the other copy,
+along the runs in numpy; tests/test_batch.py checks that the two agree. In the loop,
+`control_stage` is one call (10 µs against 43 µs for the same stage in Python floats and
+numpy on 3-vectors).
 
 The gains come as one float array, `Gains.vector`, indexed by the G_* names below; the
 nominal model as `PlantCoefficients.columns` gives it (n, 1) columns.
@@ -21,8 +23,8 @@ import numpy as np
 from sim.plant_kernel import forces, jit
 
 (G_LAMBDA_P, G_K_P, G_K_GAMMA, G_RHO_GAMMA, G_K_GAMMA_TILDE, G_Q0, G_Q1, G_Q2, G_K_OMEGA,
- G_KD_BANDWIDTH, G_LIMIT_U, G_LIMIT_V, G_LIMIT_W, G_FEEDFORWARD,
- G_ACCEL_FILTER_S) = range(15)  # fmt: skip
+ G_KD_BANDWIDTH, G_LIMIT_U, G_LIMIT_V, G_LIMIT_W, G_FEEDFORWARD, G_ACCEL_FILTER_S,
+ G_OBSERVER_L1, G_OBSERVER_L2) = range(17)  # fmt: skip
 # where control_stage's `out` holds e_p (3), R_e (3x3, by rows), nu_d (6), nu_d_dot (6),
 # thrust (8) and tau (6)
 E_P, R_E, NU_D, NU_D_DOT, THRUST, TAU, OUT_SIZE = 0, 3, 12, 18, 24, 32, 38
@@ -202,3 +204,30 @@ def control_stage(
     inner_loop(g, m, d_lin, d_quad, net, arm, nu_d, nu_r_hat, R, nu_d_dot, tau_cmd)
     ratio = allocate(pinv, B, f_max, f_min, tau_cmd, out[THRUST:TAU], out[TAU:OUT_SIZE])
     return gamma_dot, v_theta, ratio
+
+
+@jit
+def observer_step(g, m, m_inv, d_lin, d_quad, net, arm, v_r_hat, c_hat, v_ground_b, omega_b,
+                  R, tau, dt, out):  # fmt: skip
+    """One forward-Euler step of the current observer (sim.observer), into out (6,): v_r_hat
+    then V_c_hat. With the nominal model's f_model of (10) and the innovation
+    y~ = v_g - v_r_hat - R^T V_c_hat:
+        d v_r_hat / dt = f_model(v_r_hat, omega, tau) + l1 y~,  d V_c_hat / dt = l2 R y~.
+    """
+    u, v, w = v_r_hat[0], v_r_hat[1], v_r_hat[2]
+    nu = (u, v, w, omega_b[0], omega_b[1], omega_b[2])
+    f = forces(m, d_lin, d_quad, net[0], arm, 0, nu, R[2], nu)
+    f1 = m_inv[0, 0] * (tau[0] - f[0])  # (10)
+    f2 = m_inv[1, 0] * (tau[1] - f[1])
+    f3 = m_inv[2, 0] * (tau[2] - f[2])
+    c1, c2, c3 = c_hat[0], c_hat[1], c_hat[2]
+    y1 = v_ground_b[0] - u - (R[0, 0] * c1 + R[1, 0] * c2 + R[2, 0] * c3)  # y~
+    y2 = v_ground_b[1] - v - (R[0, 1] * c1 + R[1, 1] * c2 + R[2, 1] * c3)
+    y3 = v_ground_b[2] - w - (R[0, 2] * c1 + R[1, 2] * c2 + R[2, 2] * c3)
+    l1, l2 = g[G_OBSERVER_L1] * dt, g[G_OBSERVER_L2] * dt
+    out[0] = u + dt * f1 + l1 * y1
+    out[1] = v + dt * f2 + l1 * y2
+    out[2] = w + dt * f3 + l1 * y3
+    out[3] = c1 + l2 * (R[0, 0] * y1 + R[0, 1] * y2 + R[0, 2] * y3)  # V_c_hat += l2 R y~ dt
+    out[4] = c2 + l2 * (R[1, 0] * y1 + R[1, 1] * y2 + R[1, 2] * y3)
+    out[5] = c3 + l2 * (R[2, 0] * y1 + R[2, 1] * y2 + R[2, 2] * y3)

@@ -263,8 +263,8 @@ class Gains:
 
     @cached_property
     def vector(self) -> np.ndarray:
-        """The controller's gains as one array, as the compiled control stage takes them
-        (`sim.control_kernel`, whose G_* constants name its entries)."""
+        """The controller's and observer's gains as one array, as the compiled control stage
+        takes them (`sim.control_kernel`, whose G_* constants name its entries)."""
         return _frozen(
             (
                 self.lambda_p,
@@ -278,6 +278,8 @@ class Gains:
                 *self.speed_limits,
                 float(self.use_accel_feedforward),
                 self.accel_filter_s,
+                self.observer_l1,
+                self.observer_l2,
             )
         )
 

@@ -135,13 +135,14 @@ def test_the_kernels_read_each_gain_by_its_own_name():
     gains = Gains(
         lambda_p=0.51, k_p=0.26, k_gamma=0.052, rho_gamma=2.1, k_gamma_tilde=2.2,
         qqt=(1.1, 1.6, 2.3), k_omega=1.3, kd_bandwidth=4.4, use_accel_feedforward=True,
-        speed_limits=(0.71, 0.52, 0.73), accel_filter_s=0.55,
+        speed_limits=(0.71, 0.52, 0.73), accel_filter_s=0.55, observer_l1=2.1, observer_l2=0.11,
     )  # fmt: skip
     by_name = {
         "G_LAMBDA_P": 0.51, "G_K_P": 0.26, "G_K_GAMMA": 0.052, "G_RHO_GAMMA": 2.1,
         "G_K_GAMMA_TILDE": 2.2, "G_Q0": 1.1, "G_Q1": 1.6, "G_Q2": 2.3, "G_K_OMEGA": 1.3,
         "G_KD_BANDWIDTH": 4.4, "G_LIMIT_U": 0.71, "G_LIMIT_V": 0.52, "G_LIMIT_W": 0.73,
-        "G_FEEDFORWARD": 1.0, "G_ACCEL_FILTER_S": 0.55,
+        "G_FEEDFORWARD": 1.0, "G_ACCEL_FILTER_S": 0.55, "G_OBSERVER_L1": 2.1,
+        "G_OBSERVER_L2": 0.11,
     }  # fmt: skip
     assert len(gains.vector) == len(by_name)
     assert {name: float(gains.vector[getattr(kernel, name)]) for name in by_name} == by_name
