@@ -215,7 +215,9 @@ def site_point(gp: GuidanceParams, gs: GuidanceState, gamma_d: float, p_t_hat_n:
     """p_d(gamma_d), the path point closest to the mission site; the goal in R2 modes."""
     if gs.position_mode is not PositionMode.FOLLOW:
         return gs.goal_n
-    return p_t_hat_n + yaw_rotate(gs.psi_t, ellipse_point(*path_axes(gp), gamma_d)[0])
+    k = kernels()
+    p_rel, _ = k.ellipse(*gp.axes, gamma_d)
+    return p_t_hat_n + np.array(k.yaw_rotated(gs.psi_t, *p_rel))
 
 
 def _offset_step(

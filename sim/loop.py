@@ -232,7 +232,8 @@ class Outputs(NamedTuple):
     @property
     def attitude_error(self) -> float:
         """Angle of R_e, rad."""
-        return math.acos(min(1.0, max(-1.0, (np.trace(self.R_e) - 1.0) / 2.0)))
+        (r00, _, _), (_, r11, _), (_, _, r22) = self.R_e.tolist()  # np.trace: 3x the time
+        return math.acos(min(1.0, max(-1.0, (r00 + r11 + r22 - 1.0) / 2.0)))
 
     @property
     def range(self) -> float:

@@ -74,7 +74,8 @@ class TrackerState:
 def r_sigma(fp: FilterParams, s: TrackerState) -> float:
     """sqrt of the mean diagonal of the filter's R, m: the adaptive tracker's estimate, else
     r_diag (with match_sensor the fixes carry the sensor's R instead)."""
-    return math.sqrt(float(np.mean(s.r_hat if s.r_hat is not None else fp.r_diag)))
+    r = s.r_hat.tolist() if s.r_hat is not None else fp.r_diag
+    return math.sqrt(sum(r) / len(r))  # as np.mean, a fifth of its time
 
 
 @dataclass(frozen=True, slots=True)
