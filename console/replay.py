@@ -47,6 +47,7 @@ class LoggedMoment:
         self.params = params
         self.t = float(row[INDEX["t"]])
         self.eta = row[_ETA]
+        self.auv_p = self.eta[:3]
         self.q_nb = rot_to_quat(rot_zyx(*self.eta[3:]))
         self.diver_p, self.diver_v = row[_DIVER_P], row[_DIVER_V]
         self.diver_p_hat, self.diver_var = row[_DIVER_HAT], row[_DIVER_VAR]

@@ -127,11 +127,11 @@ def _set_pose(handle, attr: str, value: np.ndarray, message_type) -> None:
     if impl.removed:  # as viser's setter refuses
         return
     current = getattr(impl, attr)
-    new = tuple(float(v) for v in value)
-    if new == tuple(current.tolist()):
+    new = value.tolist() if isinstance(value, np.ndarray) else [float(v) for v in value]
+    if new == current.tolist():
         return
     current[:] = new
-    impl.api._queue_scene_message(message_type(impl.name, new))
+    impl.api._queue_scene_message(message_type(impl.name, tuple(new)))
 
 
 POSE_MESSAGES = (
@@ -247,6 +247,8 @@ class SceneView:
         self._submit = submit
         self._dragging: set[str] = set()
         self._diver_wxyz = np.array([1.0, 0.0, 0.0, 0.0])
+        self._diver_v: list[float] | None = None  # the velocity _diver_wxyz was drawn for
+        self._path_heading: float | None = None  # the heading of {T} the path was drawn at
         self._params: SimParams | None = None  # the params last drawn
         self.labels: dict[str, SceneLabel] = {}  # by the node they name
         self.label_choice = LABEL_CHOICES[0]
@@ -496,14 +498,19 @@ class SceneView:
             self.path.scale = (a, b, 1.0)
             self.site.position = o.params.guidance.site_n
             self._draw_sensors(o.params)
-        turn(self.path, rot_to_quat(rot_z(o.target_heading)))  # {T} turning with the diver
-        move(self.auv, o.eta[:3])
+        if o.target_heading != self._path_heading:  # {T} turning with the diver
+            self._path_heading = o.target_heading
+            turn(self.path, rot_to_quat(rot_z(o.target_heading)))
+        move(self.auv, o.auv_p)
         turn(self.auv_body, o.q_nb)
         move(self.diver, o.diver_p)
-        wxyz = heading_quaternion(o.diver_v, self._diver_wxyz)
-        if changed(self._diver_wxyz, wxyz, 1e-4):
-            turn(self.diver_body, wxyz)
-            self._diver_wxyz = wxyz
+        diver_v = o.diver_v.tolist()
+        if diver_v != self._diver_v:  # a diver swimming straight keeps its orientation
+            self._diver_v = diver_v
+            wxyz = heading_quaternion(o.diver_v, self._diver_wxyz)
+            if changed(self._diver_wxyz, wxyz, 1e-4):
+                turn(self.diver_body, wxyz)
+                self._diver_wxyz = wxyz
         move(self.diver_hat, o.diver_p_hat)
         move(self.p_d, o.p_d)
 

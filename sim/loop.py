@@ -186,6 +186,11 @@ class Outputs(NamedTuple):
         return site_point(self.params.guidance, self.guidance, self.gamma_d, self.diver_p_hat)
 
     @property
+    def auv_p(self) -> np.ndarray:
+        """(3,) AUV position in {N}: eta[:3], without eta's Euler angles."""
+        return self.x[:3]
+
+    @property
     def eta(self) -> np.ndarray:
         """(6,) x, y, z, phi, theta, psi."""
         return np.concatenate((self.x[:3], euler_zyx(self.R_nb)))

@@ -73,6 +73,39 @@ def test_the_auv_body_turns_while_its_label_frame_only_moves() -> None:
         ]  # fmt: skip
 
 
+def test_the_diver_and_the_path_turn_as_soon_as_they_change_and_only_then() -> None:
+    """The diver's orientation is drawn again only when its velocity changes, the path's
+    only when {T} turns: each change shows in the frame it happens, a repeat sends nothing."""
+    with offline_view() as view:
+        VirtualClock().run(view, 1.0)
+        sent: list = []
+        interface = view.scene.scene._websock_interface
+        queue = interface.queue_message
+        interface.queue_message = lambda message: (sent.append(message), queue(message))
+        o = view.session.outputs
+
+        def swimming(v_n, psi_t):
+            return o._replace(diver=o.diver._replace(v_n=np.array(v_n)),
+                              guidance=o.guidance._replace(psi_t=psi_t))  # fmt: skip
+
+        def turned() -> list[str]:
+            return sorted(m.name for m in sent if m.name in ("/diver/body", "/diver_hat/path"))
+
+        def forward(handle) -> np.ndarray:
+            return quat_to_rot(handle.wxyz) @ [1.0, 0.0, 0.0]
+
+        view.scene.update_fast(swimming([0.0, 0.3, 0.0], 0.4))  # east, {T} turned
+        np.testing.assert_allclose(forward(view.scene.diver_body), [0, 1, 0], atol=1e-12)
+        np.testing.assert_allclose(view.scene.path.wxyz, rot_to_quat(rot_z(0.4)), atol=1e-12)
+        assert turned() == ["/diver/body", "/diver_hat/path"]
+        sent.clear()
+        view.scene.update_fast(swimming([0.0, 0.3, 0.0], 0.4))
+        assert turned() == []
+        view.scene.update_fast(swimming([0.3, 0.0, 0.0], 0.4))  # north
+        np.testing.assert_allclose(forward(view.scene.diver_body), [1, 0, 0], atol=1e-12)
+        assert turned() == ["/diver/body"]
+
+
 def test_missing_meshes_fall_back_to_boxes(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(scene, "asset_bytes", lambda name: None)
     with offline_view() as view:
