@@ -187,11 +187,22 @@ def _same(old: object, new: object) -> bool:
             isinstance(old, np.ndarray)
             and isinstance(new, np.ndarray)
             and old.dtype == new.dtype
+            and old.shape == new.shape
+            and not _differ_midway(old, new)
             and np.array_equal(old, new, equal_nan=old.dtype.kind in "fc")  # a gap is a gap
         )
     if isinstance(new, tuple) and new and isinstance(new[0], np.ndarray):
         return isinstance(old, tuple) and len(old) == len(new) and all(map(_same, old, new))
     return old == new
+
+
+def _differ_midway(old: np.ndarray, new: np.ndarray) -> bool:
+    """Whether the middle entries of two arrays of one shape differ (NaN in either: not
+    known): a plot's data that moved on differs there, found without comparing it all."""
+    if old.size == 0:
+        return False
+    a, b = old.flat[old.size // 2], new.flat[new.size // 2]
+    return bool(a != b) and a == a and b == b
 
 
 def ellipsoid_pose(P_pos: np.ndarray, n_sigma: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
