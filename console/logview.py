@@ -16,5 +16,5 @@ def recent_rows(log: Log, names: tuple[str, ...], window_s: float, max_points: i
     t = log.data[:n, INDEX["t"]]
     first = int(np.searchsorted(t, t[-1] - window_s))
     stride = max(1, -(-(n - first) // max_points))
-    rows = np.arange(n - 1, first - 1, -stride)[::-1]
-    return log.data[np.ix_(rows, [INDEX[name] for name in names])]
+    start = n - 1 - (n - 1 - first) // stride * stride  # the newest row is the last
+    return log.data[start:n:stride][:, [INDEX[name] for name in names]]  # np.ix_: 4x the time

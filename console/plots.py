@@ -168,8 +168,15 @@ def windowed(
     skips in its y range only after the first point: hence newest first and the edge last.
     """
     edge = PLOT_WINDOW_S + (1e-12 if nudge else 0.0)
-    ages = np.append((now - t)[::-1], edge)
-    return (ages, *(np.append(y[::-1], np.nan) for y in ys))
+    return (_newest_first(now - t, edge), *(_newest_first(y, np.nan) for y in ys))
+
+
+def _newest_first(column: np.ndarray, last: float) -> np.ndarray:
+    """column reversed, then `last` (np.append's result at half its cost)."""
+    out = np.empty(len(column) + 1)
+    out[:-1] = column[::-1]
+    out[-1] = last
+    return out
 
 
 def plotted(handle: viser.GuiUplotHandle) -> tuple[np.ndarray, ...]:
@@ -230,14 +237,15 @@ def _options(spec: PlotSpec) -> dict:
     }
 
 
-def since_mode(rows: Rows, modes: frozenset[PositionMode]) -> np.ndarray:
-    """Indices of the trailing rows whose position mode is in `modes` (empty if the last
-    row's is not): a plot draws its mode's latest stretch, never across another mode."""
-    codes = np.array([_MODE_CODES[m] for m in modes])
-    inside = np.isin(rows["position_mode"], codes)
+def since_mode(rows: Rows, modes: frozenset[PositionMode]) -> slice:
+    """The trailing rows whose position mode is in `modes` (none if the last row's is
+    not): a plot draws its mode's latest stretch, never across another mode."""
+    codes = rows["position_mode"]
+    inside = np.zeros(len(codes), bool)
+    for mode in modes:
+        inside |= codes == _MODE_CODES[mode]
     outside = np.flatnonzero(~inside)
-    first = outside[-1] + 1 if len(outside) else 0
-    return np.arange(first, len(inside))
+    return slice(int(outside[-1]) + 1 if len(outside) else 0, len(codes))
 
 
 class TelemetryPlots:
@@ -292,7 +300,7 @@ class TelemetryPlots:
         if now != self._drawn_at:  # paused: the same data, nothing sent
             self._nudge, self._drawn_at = not self._nudge, now
         since = tracker_selected_at(param_changes, now)  # a tracker plot draws from there
-        stretches: dict[frozenset[PositionMode], np.ndarray] = {}  # by the plots' modes
+        stretches: dict[frozenset[PositionMode], slice] = {}  # by the plots' modes
         for spec, handle, note in zip(PLOTS, self.handles, self.notes, strict=True):
             applies = spec.applies(mode, params)
             if handle.visible != applies:
@@ -301,8 +309,9 @@ class TelemetryPlots:
                 if spec.modes not in stretches:
                     stretches[spec.modes] = since_mode(rows, spec.modes)
                 shown = stretches[spec.modes]
-                if spec.trackers != ALL_TRACKERS:
-                    shown = shown[rows["t"][shown] > since]
+                if spec.trackers != ALL_TRACKERS:  # the rows logged after `since`
+                    after = int(np.searchsorted(rows["t"], since, side="right"))
+                    shown = slice(max(shown.start, after), shown.stop)
                 part = {name: rows[name][shown] for name in ("t", *spec.columns)}
                 data = windowed(part["t"], now, spec.values(part, params), self._nudge)
                 assign(handle, "data", data)  # not sent if unchanged (e.g. paused)

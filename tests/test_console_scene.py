@@ -15,10 +15,11 @@ from viser.infra._messages import Message as ViserMessage
 
 import console.scene as scene
 from console.camera import initial_camera
+from console.logview import recent_rows
 from console.replay import LoggedMoment
 from sim.config import Scenario, preset, with_changes
 from sim.frames import quat_to_rot, rot_to_quat, rot_z
-from sim.log import COLUMNS, INDEX
+from sim.log import COLUMNS, INDEX, Log
 from sim.recording import _guidance
 
 
@@ -47,6 +48,26 @@ def test_history_fades_into_the_water_and_drops_old_points() -> None:
     np.testing.assert_array_equal(shown, points[1:])
     np.testing.assert_array_equal(colors[-1], (255, 0, 0))  # newest: full colour
     assert colors[0][0] < 255 and colors[0][2] > 0  # older: towards the water colour
+
+
+def test_recent_rows_are_every_nth_row_of_the_window_ending_with_the_newest() -> None:
+    """console.logview.recent_rows (plots, trails): the rows of the last window_s, every
+    n-th counted back from the newest so that at most max_points remain."""
+    log = Log.with_capacity(1000)
+    log.data[:1000, INDEX["t"]] = 0.1 * np.arange(1000)
+    log.data[:1000, INDEX["range"]] = np.arange(1000) ** 2
+    cases = ((1000, 60.0, 240), (1000, 60.0, 7), (350, 60.0, 240), (1, 60.0, 240),
+             (1000, 1e9, 100), (600, 0.05, 240))  # fmt: skip
+    for n, window_s, max_points in cases:
+        log.n = n
+        got = recent_rows(log, ("t", "range"), window_s, max_points)
+        t = 0.1 * np.arange(n)
+        in_window = np.flatnonzero(t >= t[-1] - window_s)
+        stride = -(-len(in_window) // max_points)
+        want = in_window[::-1][::stride][::-1]  # every stride-th, back from the newest
+        np.testing.assert_array_equal(got[:, 0], t[want])
+        np.testing.assert_array_equal(got[:, 1], want.astype(float) ** 2)
+        assert got[-1, 0] == t[-1] and len(got) <= max_points
 
 
 def test_the_auv_body_turns_while_its_label_frame_only_moves() -> None:
