@@ -25,6 +25,7 @@ the drag lasts.
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -205,18 +206,20 @@ def _differ_midway(old: np.ndarray, new: np.ndarray) -> bool:
     return bool(a != b) and a == a and b == b
 
 
-def ellipsoid_pose(P_pos: np.ndarray, n_sigma: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
-    """(wxyz, semi-axes) of the n-sigma ellipsoid of a 3x3 position covariance."""
-    values, vectors = np.linalg.eigh(0.5 * (P_pos + P_pos.T))
-    if np.linalg.det(vectors) < 0:
-        vectors[:, 0] = -vectors[:, 0]
-    return rot_to_quat(vectors), n_sigma * np.sqrt(np.maximum(values, 1e-6))
+def ellipsoid_axes(var_n: Sequence[float], n_sigma: float = 3.0) -> tuple[float, ...]:
+    """Semi-axes along {N}'s x, y and z of the n-sigma ellipsoid of a position covariance
+    with these variances on its diagonal: the estimate's is diagonal (diagonal P0 and R,
+    per-axis Q: eq. 3-8), and the console draws the diagonal of every tracker's."""
+    return tuple(n_sigma * math.sqrt(max(v, 1e-6)) for v in var_n)
 
 
-def changed(old: object, new: np.ndarray, tol: float) -> bool:
+def changed(old: object, new: object, tol: float) -> bool:
     """Whether `new` differs from the value `old` a handle holds by more than `tol`
     (cheaper than a setter's own check, which matters at 30 Hz times many sessions)."""
-    return np.shape(old) != np.shape(new) or float(np.max(np.abs(np.subtract(old, new)))) > tol
+    if np.shape(old) != np.shape(new):
+        return True
+    a, b = np.ravel(old).tolist(), np.ravel(new).tolist()  # floats: a fifth of numpy's time
+    return max(map(abs, map(operator.sub, a, b)), default=0.0) > tol
 
 
 def water_gradient(height: int = 128) -> np.ndarray:
@@ -479,9 +482,10 @@ class SceneView:
         """Labels of points closer than LABELS_MERGE_M merge: the AUV on p_d(γ) reads
         "AUV · on p_d(γ)", p_d(γ) on p_d(γ_d) "p_d(γ) ≈ p_d(γ_d)"; in R2 the goal is named so."""
         goal = "p_d(γ_d)" if o.position_mode is PositionMode.FOLLOW else "R2 goal"
+        p, p_d, p_d_site = o.auv_p.tolist(), o.p_d.tolist(), o.p_d_site.tolist()
         near = {
-            "/p_d": bool(np.linalg.norm(o.eta[:3] - o.p_d) < LABELS_MERGE_M),
-            "/p_d_site": bool(np.linalg.norm(o.p_d - o.p_d_site) < LABELS_MERGE_M),
+            "/p_d": math.dist(p, p_d) < LABELS_MERGE_M,
+            "/p_d_site": math.dist(p_d, p_d_site) < LABELS_MERGE_M,
         }
         p_d = f"p_d(γ) ≈ {goal}" if near["/p_d_site"] else "p_d(γ)"
         texts = (
@@ -547,23 +551,22 @@ class SceneView:
             r = float(event.measurement.z[0])
             assign(self.range_ring, "scale", (r, r, 1.0))
         move(self.p_d_site, o.p_d_site)
-        # the position block of P is diagonal (diagonal P0 and R, per-axis Q: eq. 3-8)
-        wxyz, axes = ellipsoid_pose(np.diag(o.diver_var[:3]))
-        turn(self.ellipsoid, wxyz)
+        axes = ellipsoid_axes(o.diver_var[:3].tolist())
         if changed(self.ellipsoid.scale, axes, 1e-3):
-            assign(self.ellipsoid, "scale", tuple(float(a) for a in axes))
+            assign(self.ellipsoid, "scale", axes)
         self._update_current(o)
         self._place_handles({"diver": o.diver_p, "site": o.params.guidance.site_n})
         self._declutter(o)
 
     def _update_current(self, o: Outputs) -> None:
-        move(self.current, o.eta[:3] - np.array([0.0, 0.0, CURRENT_ANCHOR_ABOVE_M]))
+        x, y, z = o.auv_p.tolist()
+        move(self.current, (x, y, z - CURRENT_ANCHOR_ABOVE_M))
         tips = CURRENT_ARROW_M_PER_MPS * np.array([o.current, o.current_hat])
         arrows = np.stack((np.zeros_like(tips), tips), axis=1).astype(np.float32)
         if changed(self.current_arrows.points, arrows, 5e-3):
             assign(self.current_arrows, "points", arrows)
         move(self.current_label, tips[0])
-        text = f"current {np.linalg.norm(o.current):.2f} m/s"
+        text = f"current {math.hypot(*o.current.tolist()):.2f} m/s"
         if self.current_label.text != text:
             self.current_label.text = text
 

@@ -23,15 +23,17 @@ from sim.log import COLUMNS, INDEX, Log
 from sim.recording import _guidance
 
 
-def test_ellipsoid_axes_are_three_sigma_along_the_covariance_eigenvectors() -> None:
-    R = quat_to_rot(np.array([np.cos(0.4), 0.0, 0.0, np.sin(0.4)]))  # yaw 0.8 rad
-    sigmas = np.array([0.2, 0.5, 1.5])
-    P = R @ np.diag(sigmas**2) @ R.T
-    wxyz, axes = scene.ellipsoid_pose(P)
-    R_e = quat_to_rot(wxyz)
-    np.testing.assert_allclose(R_e @ np.diag((axes / 3) ** 2) @ R_e.T, P, atol=1e-12)
-    np.testing.assert_allclose(sorted(axes), 3 * sigmas)
-    assert np.linalg.det(R_e) == pytest.approx(1.0)
+def test_the_ellipsoid_is_three_sigma_of_the_estimate_along_north_east_down() -> None:
+    """The drawn uncertainty: semi-axes 3 sigma of the diagonal of the estimate's position
+    covariance at t, along {N}'s axes (no turn), at least 3 mm."""
+    assert scene.ellipsoid_axes([0.04, 0.25, 0.0]) == pytest.approx((0.6, 1.5, 0.003))
+    with offline_view() as view:
+        VirtualClock().run(view, 3.0)
+        o = view.session.outputs
+        view.scene.update_slow(o)
+        sigmas = np.sqrt(o.diver_var[:3])
+        np.testing.assert_allclose(view.scene.ellipsoid.scale, 3 * sigmas, rtol=1e-12)
+        np.testing.assert_array_equal(view.scene.ellipsoid.wxyz, (1.0, 0.0, 0.0, 0.0))
 
 
 def test_the_diver_turns_along_its_velocity_and_keeps_its_heading_when_still() -> None:
