@@ -109,6 +109,9 @@ class AlarmMonitor:
         self._true_since: dict[Alarm, float] = {}  # start of each condition's current spell
 
     def update(self, t: float, conditions: dict[Alarm, str]) -> list[AlarmChange]:
+        if not conditions and not self.active:  # most steps: nothing to raise or clear
+            self._true_since = {}
+            return []
         changes = []
         self._true_since = {a: self._true_since.get(a, t) for a in conditions}
         for alarm, detail in conditions.items():

@@ -274,6 +274,8 @@ class Session:
 
     def _apply_pending(self) -> None:
         """Apply what was queued before this boundary; of consecutive resets only the last."""
+        if self._queue.empty() and not self._dropped:  # most ticks: nothing to do
+            return
         batch: list[SessionCommand] = []
         for _ in range(self._queue.qsize()):
             command = self._queue.get_nowait()
