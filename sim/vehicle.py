@@ -57,9 +57,9 @@ def model_forces(
 ) -> list[float]:
     """C(nu) nu + D(nu) nu_damped + g(eta), the model terms of eq. (10) plus restoring forces.
 
-    The plant in floats (`derivative`, nu_damped = nu), the inner loop (29)/(33)
-    (nu_damped = nu_d) and the current observer call it, with the true or the nominal
-    coefficients; the compiled plant (`sim.plant_kernel`) repeats it operation for operation.
+    The plant in floats (`derivative`, nu_damped = nu) calls it; `sim.plant_kernel.forces`
+    repeats it operation for operation for the compiled plant, inner loop (29)/(33)
+    (nu_damped = nu_d) and current observer, with the true or the nominal coefficients.
     C(nu) nu = [w x (M_v v); v x (M_v v) + w x (M_w w)] for a diagonal M
     (r_g = 0; m v x v = 0 lets M_v stand for A_v); D(nu) = diag(d_lin) + diag(d_quad) |nu|;
     g(eta) = -[(W - B) d; (W r_g - B r_b) x d] with weight at r_g = 0, buoyancy at r_b and

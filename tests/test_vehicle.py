@@ -10,6 +10,7 @@ from scipy.optimize import linprog
 from sim.frames import quat_rate, quat_to_rot, rot_to_quat, rot_zyx
 from sim.params import VehicleParams
 from sim.plant_kernel import columns, rk4_kernel
+from sim.plant_kernel import forces as compiled_forces
 from sim.vehicle import (
     allocate,
     coriolis_matrix,
@@ -38,7 +39,9 @@ def test_coriolis_is_skew_and_does_no_work():
 
 
 def test_model_forces_match_the_matrix_form():
-    """The one model of plant, inner loop and observer: C(nu) nu + D(nu) nu_d + g(eta)."""
+    """The one model of plant, inner loop and observer: C(nu) nu + D(nu) nu_d + g(eta); its
+    compiled copy (plant_kernel.forces, what the loop runs) gives the same bits."""
+    m, _, d_lin, d_quad, net, arm = VP.plant.columns
     for _ in range(100):
         nu, nu_d = random_nu(RNG), random_nu(RNG)
         R = rot_zyx(*RNG.uniform(-1, 1, 3))
@@ -49,6 +52,7 @@ def test_model_forces_match_the_matrix_form():
         )
         forces = model_forces(VP.plant, nu.tolist(), R[2].tolist(), nu_d.tolist())
         assert np.allclose(forces, expected, atol=1e-12)
+        assert list(compiled_forces(m, d_lin, d_quad, net[0], arm, 0, nu, R[2], nu_d)) == forces
 
 
 def test_scalar_plant_derivative_matches_matrix_route():
