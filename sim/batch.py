@@ -16,9 +16,9 @@ steps too (`sim.plant_kernel`, a loop over the runs; compiled once and cached, s
 bench/bench_batch.py --cold); the rest is numpy.
 
 Equivalence with the scalar loop: each stage is written element-wise in the scalar code's
-order of operations (the first step's signals agree to the last bit); the matrix products
-(BLAS on both sides, with other kernels) and numpy's atan2/asin/acos differ by an ulp, and
-these differences circulate in the closed loop at about 1e-13 relative over 200 s. The
+order of operations; the matrix products (BLAS here, written out in the scalar loop's
+compiled stages) and numpy's atan2/asin/acos differ by an ulp, and these differences
+circulate in the closed loop at about 1e-13 relative over 200 s. The
 decisions (ping due, fix gate, thrust cut, speed limit, depth bound, fault) are the scalar
 code's comparisons on those values. Random numbers are read from sim.streams by (seed,
 source, index) as the scalar loop reads them, a block (streams.BLOCK draws) at a time per
@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim import streams
-from sim.guidance import MIN_COURSE_SPEED, TRANSITION_SPEED, path_axes
+from sim.guidance import MIN_BEARING_DISTANCE, MIN_COURSE_SPEED, TRANSITION_SPEED, path_axes
 from sim.log import COLUMNS, HEADING_MODES, POSITION_MODES, Log
 from sim.loop import MAX_SPEED, fault_of, init_state
 from sim.metrics import metrics
@@ -686,7 +686,7 @@ def _accumulated_noise(q: np.ndarray, ts: np.ndarray, dt: np.ndarray):
 
 
 def _observer(c: _Consts, s: _State, v_ground_b, omega, R) -> tuple[np.ndarray, np.ndarray]:
-    """sim.observer.step_observer: forward Euler of the model-based current observer."""
+    """sim.control_kernel.observer_step: forward Euler of the model-based current observer."""
     vr, ch = s.v_r_hat, s.c_hat
     nu = np.concatenate((vr, omega))
     f = c.nominal.m_inv[:3] * (s.tau[:3] - _model_forces(c.nominal, nu, R[2], nu)[:3])  # (10)
@@ -710,7 +710,7 @@ class _Reference:
 
 
 def _frame_rate(c: _Consts, s: _State, v_hat: np.ndarray) -> np.ndarray:
-    """sim.guidance.frame_rate: w_t of the target frame, zero for north-aligned frames."""
+    """sim.guidance_kernel.frame_rate: w_t of the target frame, zero for north-aligned frames."""
     if not c.any_diver_frame:
         return np.zeros_like(s.psi_t)
     error = _wrap(np.arctan2(v_hat[1], v_hat[0]) - s.psi_t)
@@ -720,7 +720,7 @@ def _frame_rate(c: _Consts, s: _State, v_hat: np.ndarray) -> np.ndarray:
 
 
 def _ray_gamma(c: _Consts, s: _State, p_hat, v_hat, w_t):
-    """sim.guidance.ray_gamma: the path point towards the site and its rate."""
+    """sim.guidance_kernel.ray_gamma: the path point towards the site and its rate."""
     a, b = c.axis_a, c.axis_b
     cs, sn = np.cos(s.psi_t), np.sin(s.psi_t)
     ex, ey = c.site[0] - p_hat[0], c.site[1] - p_hat[1]
@@ -741,13 +741,13 @@ def _ray_gamma(c: _Consts, s: _State, p_hat, v_hat, w_t):
 
 
 def _yaw_rotate(psi: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """sim.guidance.yaw_rotate: R_z(psi) a."""
+    """sim.guidance_kernel.yaw_rotated: R_z(psi) a."""
     cs, sn = np.cos(psi), np.sin(psi)
     return _stack(cs * a[0] - sn * a[1], sn * a[0] + cs * a[1], a[2])
 
 
 def _path_reference(c: _Consts, s: _State, p_hat: np.ndarray, v_hat: np.ndarray) -> _Reference:
-    """sim.guidance.path_reference: FOLLOW on the path in {T}, or the goal of HOLD/GO_TO."""
+    """sim.guidance_kernel.path_reference: FOLLOW on the path in {T}, or the goal of HOLD/GO_TO."""
     w_t = _frame_rate(c, s, v_hat)
     gamma_d, gamma_dot_d = _ray_gamma(c, s, p_hat, v_hat, w_t)
     zero = np.zeros_like(gamma_d)
@@ -769,11 +769,11 @@ def _path_reference(c: _Consts, s: _State, p_hat: np.ndarray, v_hat: np.ndarray)
 
 def _bearing(from_n, to_n, fallback):
     dx, dy = to_n[0] - from_n[0], to_n[1] - from_n[1]
-    return np.where(dx * dx + dy * dy < 0.25, fallback, np.arctan2(dy, dx))  # 0.5 m
+    return np.where(dx * dx + dy * dy < MIN_BEARING_DISTANCE**2, fallback, np.arctan2(dy, dx))
 
 
 def _heading_target(c: _Consts, s: _State, p, p_d, v_ground_n, p_hat) -> np.ndarray:
-    """sim.guidance.heading_target for each run's R3 mode."""
+    """sim.guidance_kernel.heading_target for each run's R3 mode."""
     hold = s.psi_ref
     modes = s.head_mode
     out = np.empty_like(hold)
@@ -797,7 +797,7 @@ def _heading_target(c: _Consts, s: _State, p, p_d, v_ground_n, p_hat) -> np.ndar
 
 
 def _course(v_ground_n, fallback):
-    """sim.guidance._course: the direction of the velocity over ground, if moving."""
+    """sim.guidance_kernel.course: the direction of the velocity over ground, if moving."""
     moving = np.hypot(v_ground_n[0], v_ground_n[1]) > MIN_COURSE_SPEED
     return np.where(moving, np.arctan2(v_ground_n[1], v_ground_n[0]), fallback)
 
@@ -806,7 +806,7 @@ def _course(v_ground_n, fallback):
 
 
 def _outer_loop(c: _Consts, s: _State, ref: _Reference, p, R, c_hat):
-    """sim.control.outer_loop: (v_d, e_p, gamma_dot), V_c replaced by its estimate."""
+    """sim.control_kernel.outer_loop: (v_d, e_p, gamma_dot), V_c replaced by its estimate."""
     d = p - ref.p_d
     e_p = _rt(R, d)  # (13)
     feedback = -c.k_p * d / np.sqrt(1.0 + c.kl2 * _dot3(d, d))  # -lam sigma(k/lam e), (16)
@@ -845,7 +845,7 @@ def _attitude_loop(c: _Consts, R_e: np.ndarray) -> np.ndarray:
 
 
 def _filtered_rate(c: _Consts, s: _State, k: int, nu_d: np.ndarray) -> np.ndarray:
-    """sim.loop._filtered_rate: low-passed nu_d_dot for the M nu_d_dot term of (29)."""
+    """sim.control_kernel.filtered_rate: low-passed nu_d_dot for the M nu_d_dot term of (29)."""
     zero = np.zeros_like(nu_d)
     if not c.any_ff or k == 0:
         return zero
@@ -868,7 +868,7 @@ def _limit_ratio(c: _Consts, f: np.ndarray, runs=slice(None)) -> np.ndarray:
 
 
 def _allocate(c: _Consts, tau: np.ndarray):
-    """sim.vehicle.allocate: f = B^+ tau; past a limit keep the moments, scale the forces."""
+    """sim.control_kernel.allocate: f = B^+ tau; past a limit keep the moments, scale the forces."""
     f = c.alloc_pinv @ tau
     ratio = _limit_ratio(c, f)
     cut = np.flatnonzero(ratio > 1.0)

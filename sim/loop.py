@@ -407,9 +407,9 @@ def estimate(s: SimState, params: SimParams, sensed: Sensed) -> Estimate:
 def guide(s: SimState, params: SimParams, sensed: Sensed, est: Estimate) -> Guided:
     """The path reference of the position mode and the heading target of the R3 mode: one
     call of the compiled stage (`sim.guidance_kernel.guide_stage`)."""
-    gs = s.guidance
-    out = np.empty(guidance_kernels().REFERENCE_SIZE)
-    gamma_dot_d, gamma_tilde, w_t, psi_target = guidance_kernels().guide_stage(
+    gs, kernel = s.guidance, guidance_kernels()
+    out = np.empty(kernel.REFERENCE_SIZE)
+    gamma_dot_d, gamma_tilde, w_t, psi_target = kernel.guide_stage(
         params.guidance.vector, gs.position_mode is PositionMode.FOLLOW,
         HEADING_CODES[gs.heading_mode], gs.gamma, gs.psi_t, gs.psi_ref, gs.goal_n,
         gs.offset_n, gs.offset_rate_n, params.site, est.p_t_hat, est.v_t_hat,
