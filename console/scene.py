@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import operator
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, is_dataclass
 
 import numpy as np
 import viser
@@ -141,16 +141,27 @@ POSE_MESSAGES = (
 )
 
 
-def serialize_poses_fast() -> bool:
-    """Give viser's two pose messages (two thirds of the messages a session sends, about
-    200 a second) a serializer of their own: viser's generic one walks each field through
-    its type hints (10 us a message against 1 us), on the event loop that every session of
-    the process shares. The same dict comes out (tests/test_console_scene.py). Left as
-    viser's, and False, if the messages' wire fields are not the ones written here."""
-    if any(wire_field_names(m) != ("name", field, "owner") for m, field in POSE_MESSAGES):
+UPDATE_MESSAGES = (
+    (viser_messages.GuiUpdateMessage, ("uuid", "updates")),
+    (viser_messages.SceneNodeUpdateMessage, ("name", "updates", "owner")),
+)
+
+
+def serialize_fast() -> bool:
+    """Give viser's pose messages (two thirds of the messages a session sends, about 150 a
+    second) and its prop updates (plots, trails, status: about 70) serializers of their own:
+    viser's generic one walks each field through its type hints (10 us a pose message
+    against 1 us), on the event loop that every session of the process shares. The same
+    dict comes out (tests/test_console_scene.py). Left as viser's, and False, if the
+    messages' wire fields are not the ones written here."""
+    if any(wire_field_names(m) != ("name", field, "owner") for m, field in POSE_MESSAGES) or any(
+        wire_field_names(m) != fields for m, fields in UPDATE_MESSAGES
+    ):
         return False
     for message_type, field in POSE_MESSAGES:
         message_type.as_serializable_dict = _pose_serializer(message_type.__name__, field)
+    for message_type, fields in UPDATE_MESSAGES:
+        message_type.as_serializable_dict = _update_serializer(message_type.__name__, fields)
     return True
 
 
@@ -164,6 +175,54 @@ def _pose_serializer(type_name: str, field: str) -> Callable[..., dict]:
         }
 
     return as_serializable_dict
+
+
+def _update_serializer(type_name: str, fields: tuple[str, ...]) -> Callable[..., dict]:
+    """For a message of string fields and `updates`, a dict of props (their values as
+    viser's generic serializer gives a value annotated Any)."""
+
+    def as_serializable_dict(message, binary_buffers: list | None = None) -> dict:
+        out = {
+            name: _wire(message.updates, binary_buffers)
+            if name == "updates"
+            else getattr(message, name)
+            for name in fields
+        }
+        out["type"] = type_name
+        return out
+
+    return as_serializable_dict
+
+
+def _wire(value, binary_buffers: list | None):
+    """viser.infra._messages._prepare_for_serialization(value, Any, binary_buffers), its
+    branches in its order, without looking up type hints (a str, the common case, first)."""
+    kind = type(value)
+    if kind is str:
+        return value
+    if kind is float or isinstance(value, np.floating):
+        return float(value)
+    if kind is int or isinstance(value, np.integer):
+        return int(value)
+    if kind is bool or isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.generic):
+        return value.item()
+    if is_dataclass(kind):
+        return _wire(vars(value), binary_buffers)
+    if isinstance(value, tuple):
+        return tuple([_wire(v, binary_buffers) for v in value])
+    if isinstance(value, np.ndarray):
+        data = value.data if value.flags.c_contiguous else value.copy().data
+        if binary_buffers is None:
+            return data
+        binary_buffers.append(data)
+        return {"__binary_index": len(binary_buffers) - 1, "dtype": value.dtype.str}
+    if isinstance(value, list):
+        return [_wire(v, binary_buffers) for v in value]
+    if isinstance(value, dict):
+        return {k: _wire(v, binary_buffers) for k, v in value.items()}
+    return value
 
 
 def assign(handle: viser.SceneNodeHandle | viser.GuiUplotHandle, name: str, value) -> None:

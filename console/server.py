@@ -44,7 +44,7 @@ from console.assets import logo_data_url, retitled
 from console.camera import aim_camera, initial_camera
 from console.inbound import UPLOAD_PART_BYTES, MessageGuard, bounded_line
 from console.presenter import Presenter, request_header
-from console.scene import serialize_poses_fast
+from console.scene import serialize_fast
 from console.scheduler import Scheduler, Ticking
 from console.session import Session
 from console.view import Audience, SessionView
@@ -121,8 +121,8 @@ class ConsoleServer:
         if options.seat is not None:  # a worker: only connections the front hands over
             self.viser._websock_server.on_client_connect(self._refuse_bypass)
         _bound_requests(self.viser)
-        if not serialize_poses_fast():
-            LOGGER.warning("viser's pose messages changed: serialized by viser (slower)")
+        if not serialize_fast():
+            LOGGER.warning("viser's pose or update messages changed: serialized by viser (slower)")
         websock = self.viser._websock_server
         _wake_safely(websock._broadcast_buffer, websock._server_thread)
         websock.on_client_connect(self._wake_connection_safely)

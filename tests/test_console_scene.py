@@ -11,6 +11,7 @@ from console_testing import VirtualClock, offline_view
 from foxglove.messages import SceneEntity
 from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory
+from viser import _messages as viser_messages
 from viser.infra._messages import Message as ViserMessage
 
 import console.scene as scene
@@ -182,7 +183,7 @@ def test_the_fast_pose_serializer_gives_viser_s_own_bytes() -> None:
     """console.scene's serializer for the pose messages against viser's generic one (the
     base class's), through msgpack: the same bytes for floats, numpy scalars, ints,
     negative zero, infinities and NaN, and for an owner set."""
-    assert scene.serialize_poses_fast()
+    assert scene.serialize_fast()
     rng = np.random.default_rng(3)
     for message_type, field in scene.POSE_MESSAGES:
         assert message_type.as_serializable_dict is not ViserMessage.as_serializable_dict
@@ -202,6 +203,40 @@ def test_the_fast_pose_serializer_gives_viser_s_own_bytes() -> None:
                 assert msgspec.msgpack.encode(message.as_serializable_dict([])) == (
                     msgspec.msgpack.encode(generic)
                 ), (field, value, owner)
+
+
+def test_the_fast_update_serializer_gives_viser_s_own_bytes() -> None:
+    """console.scene's serializer for prop updates against viser's generic one: the same
+    msgpack bytes and binary buffers for every update a session queues in 5 s (plots,
+    trails, clouds, labels, status), and for values of every kind viser converts."""
+    captured: list = []
+    with offline_view() as view:
+        clock = VirtualClock()
+        clock.run(view, 1.0)
+        interface = view.scene.scene._websock_interface
+        queue = interface.queue_message
+        interface.queue_message = lambda message: (captured.append(message), queue(message))
+        clock.run(view, 5.0)
+    assert scene.serialize_fast()
+    updates = [m for m in captured if isinstance(m, tuple(t for t, _ in scene.UPDATE_MESSAGES))]
+    assert {type(m).__name__ for m in updates} == {"GuiUpdateMessage", "SceneNodeUpdateMessage"}
+    odd = {
+        "floats": (np.float32(0.5), np.float64(-0.0), float("nan"), 1e308),
+        "ints": [np.int16(-3), 7, True, np.bool_(False)],
+        "strided": np.arange(12.0).reshape(3, 4)[:, ::2],
+        "nested": {"a": (np.arange(3, dtype=np.uint8), None, "text", np.str_("s"))},
+        "axis": viser.uplot.Axis(stroke="#fff", space=20),
+    }
+    updates.append(viser_messages.GuiUpdateMessage("uuid-1", odd))
+    updates.append(viser_messages.SceneNodeUpdateMessage("/node", odd, owner="client-2"))
+    for message in updates:
+        for buffers_of in (list, lambda: None):
+            ours, theirs = buffers_of(), buffers_of()
+            generic = ViserMessage.as_serializable_dict(message, theirs)
+            fast = message.as_serializable_dict(ours)
+            assert msgspec.msgpack.encode(fast) == msgspec.msgpack.encode(generic), message
+            if ours is not None:
+                assert [bytes(b) for b in ours] == [bytes(b) for b in theirs]
 
 
 def test_the_scene_is_lit_without_shadows_or_an_environment_map() -> None:
