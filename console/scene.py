@@ -195,12 +195,19 @@ def _update_serializer(type_name: str, fields: tuple[str, ...]) -> Callable[...,
 
 
 def _wire(value, binary_buffers: list | None):
-    """viser.infra._messages._prepare_for_serialization(value, Any, binary_buffers), its
-    branches in its order, without looking up type hints (a str, the common case, first)."""
+    """viser.infra._messages._prepare_for_serialization(value, Any, binary_buffers) without
+    looking up type hints: the exact types of plot and scene props first (what viser's
+    branches give them), then viser's branches in its order."""
     kind = type(value)
-    if kind is str:
+    if kind is str or kind is float:
         return value
-    if kind is float or isinstance(value, np.floating):
+    if kind is tuple:
+        return tuple([_wire(v, binary_buffers) for v in value])
+    if kind is np.ndarray:
+        return _binary(value, binary_buffers)
+    if kind is dict:
+        return {k: _wire(v, binary_buffers) for k, v in value.items()}
+    if isinstance(value, np.floating):
         return float(value)
     if kind is int or isinstance(value, np.integer):
         return int(value)
@@ -213,16 +220,21 @@ def _wire(value, binary_buffers: list | None):
     if isinstance(value, tuple):
         return tuple([_wire(v, binary_buffers) for v in value])
     if isinstance(value, np.ndarray):
-        data = value.data if value.flags.c_contiguous else value.copy().data
-        if binary_buffers is None:
-            return data
-        binary_buffers.append(data)
-        return {"__binary_index": len(binary_buffers) - 1, "dtype": value.dtype.str}
+        return _binary(value, binary_buffers)
     if isinstance(value, list):
         return [_wire(v, binary_buffers) for v in value]
     if isinstance(value, dict):
         return {k: _wire(v, binary_buffers) for k, v in value.items()}
     return value
+
+
+def _binary(value: np.ndarray, binary_buffers: list | None):
+    """An array as viser sends it: a placeholder for a buffer after the message, or inline."""
+    data = value.data if value.flags.c_contiguous else value.copy().data
+    if binary_buffers is None:
+        return data
+    binary_buffers.append(data)
+    return {"__binary_index": len(binary_buffers) - 1, "dtype": value.dtype.str}
 
 
 def assign(handle: viser.SceneNodeHandle | viser.GuiUplotHandle, name: str, value) -> None:
