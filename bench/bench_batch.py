@@ -11,8 +11,9 @@ timed in wall seconds, start to the last result. Runs/s are for runs of --durati
 (dt 0.01 s). The engine is the one the sweeps use: `batch_metrics` (the metrics of each run;
 `run_batch` also keeps every run's full log, 1.3 MB per 200 s run).
 
-The plant step is a numba kernel (cache=True): every timed process compiles it or loads it
-from the cache before its clock starts; --cold times that start (import, then the first step)
+The plant step is a numba kernel (cache=True), as are the scalar loop's control and
+guidance: every timed process compiles them or loads them from the cache before its clock
+starts; --cold times that start (import, then the first step)
 in new interpreters with NUMBA_CACHE_DIR an empty temporary directory (the compile), then the
 same directory again (the cache load).
 """
@@ -57,10 +58,13 @@ def idle() -> float:
 
 
 def _compiled() -> None:
-    """The numba kernel compiled or loaded from its cache: one step of one run."""
+    """The numba kernels compiled or loaded from their cache: one step of one run of the
+    batch engine, and one of the scalar loop (its control and guidance kernels too)."""
     from sim.batch import batch_metrics
+    from sim.loop import load_kernels
 
     batch_metrics(_params(1, 0, 0.01))
+    load_kernels()
 
 
 def warm() -> None:
