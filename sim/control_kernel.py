@@ -108,12 +108,18 @@ def inner_loop(g, m, d_lin, d_quad, net, arm, nu_d, nu_r_hat, R, nu_d_dot, tau):
     plant does). K_d = kd_bandwidth diag(M): each axis of e_d decays at least at
     kd_bandwidth + D/M, eq. (31)-(32).
     """
-    model = forces(m, d_lin, d_quad, net[0], arm, 0, nu_r_hat, R[2], nu_d)
+    model = forces(m, d_lin, d_quad, net[0], arm, 0, *_six(nu_r_hat), *_six(nu_d),
+                   R[2, 0], R[2, 1], R[2, 2])  # fmt: skip
     feedforward = g[G_FEEDFORWARD] != 0.0
     for i in range(6):
         tau[i] = model[i] - g[G_KD_BANDWIDTH] * m[i, 0] * (nu_r_hat[i] - nu_d[i])
         if feedforward:
             tau[i] = tau[i] + m[i, 0] * nu_d_dot[i]
+
+
+@jit
+def _six(a):
+    return a[0], a[1], a[2], a[3], a[4], a[5]
 
 
 @jit
@@ -215,8 +221,9 @@ def observer_step(g, m, m_inv, d_lin, d_quad, net, arm, v_r_hat, c_hat, v_ground
         d v_r_hat / dt = f_model(v_r_hat, omega, tau) + l1 y~,  d V_c_hat / dt = l2 R y~.
     """
     u, v, w = v_r_hat[0], v_r_hat[1], v_r_hat[2]
-    nu = (u, v, w, omega_b[0], omega_b[1], omega_b[2])
-    f = forces(m, d_lin, d_quad, net[0], arm, 0, nu, R[2], nu)
+    p, q, r = omega_b[0], omega_b[1], omega_b[2]
+    f = forces(m, d_lin, d_quad, net[0], arm, 0, u, v, w, p, q, r, u, v, w, p, q, r,
+               R[2, 0], R[2, 1], R[2, 2])  # fmt: skip
     f1 = m_inv[0, 0] * (tau[0] - f[0])  # (10)
     f2 = m_inv[1, 0] * (tau[1] - f[1])
     f3 = m_inv[2, 0] * (tau[2] - f[2])

@@ -84,21 +84,18 @@ def _derivative(x, tau, cur, m, m_inv, dl, dq, nw, arm, b, out):
     out[4] = 0.5 * (qw * p + qy * r - qz * q)
     out[5] = 0.5 * (qw * q + qz * p - qx * r)
     out[6] = 0.5 * (qw * r + qx * q - qy * p)
-    nu = x[7:13]
-    f = forces(m, dl, dq, nw, arm, b, nu, (dx, dy, dz), nu)  # (10): M^-1 (tau - C nu - D nu - g)
-    for i in range(6):
+    f = forces(m, dl, dq, nw, arm, b, u, v, w, p, q, r, u, v, w, p, q, r, dx, dy, dz)
+    for i in range(6):  # (10): nu_dot = M^-1 (tau - C nu - D nu - g)
         out[7 + i] = m_inv[i, b] * (tau[i, b] - f[i])
 
 
 @jit
-def forces(m, dl, dq, nw, arm, b, nu, down, nu_damped):
-    """sim.vehicle.model_forces for run b: C(nu) nu + D(nu) nu_damped + g(eta), with down =
-    R^T e_z; the plant (nu_damped = nu) and the inner loop (nu_damped = nu_d) call it."""
+def forces(m, dl, dq, nw, arm, b, u, v, w, p, q, r, n1, n2, n3, n4, n5, n6, dx, dy, dz):
+    """sim.vehicle.model_forces for run b: C(nu) nu + D(nu) nu_damped + g(eta) with
+    nu = (u, v, w, p, q, r), nu_damped = (n1..n6) and (dx, dy, dz) = R^T e_z; the plant
+    (nu_damped = nu), the inner loop (nu_damped = nu_d) and the observer call it. Scalars,
+    not arrays or tuples: so the plant's loop compiles as tight as with it written inline."""
     gx, gy, gz = arm[0, b], arm[1, b], arm[2, b]
-    u, v, w, p, q, r = nu[0], nu[1], nu[2], nu[3], nu[4], nu[5]
-    n1, n2, n3 = nu_damped[0], nu_damped[1], nu_damped[2]
-    n4, n5, n6 = nu_damped[3], nu_damped[4], nu_damped[5]
-    dx, dy, dz = down[0], down[1], down[2]
     a1, a2, a3 = m[0, b] * u, m[1, b] * v, m[2, b] * w
     b1, b2, b3 = m[3, b] * p, m[4, b] * q, m[5, b] * r
     return (

@@ -1,11 +1,11 @@
 """The workshop image's own install and start-up steps, without a Docker engine.
 
 The Dockerfile's RUN pip line installs the repository (as .dockerignore filters it) into a
-new virtualenv, its CMD starts the console (on loopback instead of 0.0.0.0), and its
-HEALTHCHECK command must then succeed. The virtualenv finds the dependencies in this
-suite's own install (pip still checks them against the pins): every module of the package
-must import there and load nothing from it that pyproject.toml does not declare, directly
-or through a dependency.
+new virtualenv, its RUN python lines run there, its CMD starts the console (on loopback
+instead of 0.0.0.0), and its HEALTHCHECK command must then succeed. The virtualenv finds
+the dependencies in this suite's own install (pip still checks them against the pins):
+every module of the package must import there and load nothing from it that
+pyproject.toml does not declare, directly or through a dependency.
 """
 
 import json
@@ -174,6 +174,9 @@ def test_image_install_and_start_up_steps_in_a_fresh_virtualenv(tmp_path):
     ).stdout.split()  # fmt: skip
     assert all(Path(f).is_relative_to(site_packages(env_dir)) for f in where), where
     imports_only_declared_dependencies(bin_dir / "python", tmp_path, env)
+    for line in found["RUN"]:  # the image's other steps: numba's cache of the kernels
+        if line.startswith("python "):
+            subprocess.run(shlex.split(line), cwd=tmp_path, env=env, check=True, timeout=300)
 
     port = free_port()
     cmd = json.loads(found["CMD"][0])

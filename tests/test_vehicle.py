@@ -52,7 +52,8 @@ def test_model_forces_match_the_matrix_form():
         )
         forces = model_forces(VP.plant, nu.tolist(), R[2].tolist(), nu_d.tolist())
         assert np.allclose(forces, expected, atol=1e-12)
-        assert list(compiled_forces(m, d_lin, d_quad, net[0], arm, 0, nu, R[2], nu_d)) == forces
+        compiled = compiled_forces(m, d_lin, d_quad, net[0], arm, 0, *nu, *nu_d, *R[2])
+        assert list(compiled) == forces
 
 
 def test_scalar_plant_derivative_matches_matrix_route():
