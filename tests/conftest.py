@@ -7,7 +7,11 @@ would wait, idle, for that test to end (about 20 s of one core's time in a suite
 Two file locks shared by the workers: every test holds the room shared while it runs, and
 a solo test holds it exclusively. To enter, a test first takes the turnstile, which a solo
 test keeps while it waits for the room to empty, so the other workers' next tests queue
-behind it instead of keeping the room busy for ever. Without xdist nothing ever waits."""
+behind it instead of keeping the room busy for ever. Without xdist nothing ever waits.
+
+numba's kernels are compiled (or loaded from the cache) once, before the workers start: in a
+fresh clone each worker, and each console a test starts, would compile them at the same
+time (9 s of CPU each)."""
 
 from __future__ import annotations
 
@@ -16,6 +20,13 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    if not hasattr(config, "workerinput"):  # the controller (or a run without xdist)
+        from sim.loop import load_kernels
+
+        load_kernels()
 
 
 @pytest.fixture(scope="session")
