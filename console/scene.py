@@ -553,10 +553,10 @@ class SceneView:
         """Labels of points closer than LABELS_MERGE_M merge: the AUV on p_d(γ) reads
         "AUV · on p_d(γ)", p_d(γ) on p_d(γ_d) "p_d(γ) ≈ p_d(γ_d)"; in R2 the goal is named so."""
         goal = "p_d(γ_d)" if o.position_mode is PositionMode.FOLLOW else "R2 goal"
-        p, p_d, p_d_site = o.auv_p.tolist(), o.p_d.tolist(), o.p_d_site.tolist()
+        auv, on_path, at_site = o.auv_p.tolist(), o.p_d.tolist(), o.p_d_site.tolist()
         near = {
-            "/p_d": math.dist(p, p_d) < LABELS_MERGE_M,
-            "/p_d_site": math.dist(p_d, p_d_site) < LABELS_MERGE_M,
+            "/p_d": math.dist(auv, on_path) < LABELS_MERGE_M,
+            "/p_d_site": math.dist(on_path, at_site) < LABELS_MERGE_M,
         }
         p_d = f"p_d(γ) ≈ {goal}" if near["/p_d_site"] else "p_d(γ)"
         texts = (

@@ -236,6 +236,9 @@ def _offset_step(
     return offset_n + dt * rate, rate
 
 
+HEADING_CODES = {mode: i for i, mode in enumerate(HeadingMode)}  # the kernel's heading codes
+
+
 def heading_target(
     gp: GuidanceParams,
     gs: GuidanceState,
@@ -251,9 +254,6 @@ def heading_target(
         gp.vector, HEADING_CODES[gs.heading_mode], gs.psi_ref,
         *(np.asarray(v, float) for v in (p_n, p_d_n, v_ground_n, p_t_hat_n, site_n)),
     )  # fmt: skip
-
-
-HEADING_CODES = {mode: i for i, mode in enumerate(HeadingMode)}  # the kernel's heading codes
 
 
 def advance(
