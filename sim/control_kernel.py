@@ -228,9 +228,10 @@ def observer_step(g, m, m_inv, d_lin, d_quad, net, arm, v_r_hat, c_hat, v_ground
     f2 = m_inv[1, 0] * (tau[1] - f[1])
     f3 = m_inv[2, 0] * (tau[2] - f[2])
     c1, c2, c3 = c_hat[0], c_hat[1], c_hat[2]
-    y1 = v_ground_b[0] - u - (R[0, 0] * c1 + R[1, 0] * c2 + R[2, 0] * c3)  # y~
-    y2 = v_ground_b[1] - v - (R[0, 1] * c1 + R[1, 1] * c2 + R[2, 1] * c3)
-    y3 = v_ground_b[2] - w - (R[0, 2] * c1 + R[1, 2] * c2 + R[2, 2] * c3)
+    water = _transposed_times(R, c1, c2, c3)  # R^T V_c_hat
+    y1 = v_ground_b[0] - u - water[0]  # y~
+    y2 = v_ground_b[1] - v - water[1]
+    y3 = v_ground_b[2] - w - water[2]
     l1, l2 = g[G_OBSERVER_L1] * dt, g[G_OBSERVER_L2] * dt
     out[0] = u + dt * f1 + l1 * y1
     out[1] = v + dt * f2 + l1 * y2

@@ -7,7 +7,6 @@ Rows are filled in place (no per-step growth), one per `log_every` steps.
 from __future__ import annotations
 
 import io
-import operator
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -26,13 +25,11 @@ HEADING_MODES = tuple(HeadingMode)
 
 
 class _Part(NamedTuple):
-    """The getter of part [start:stop] of a vector-valued field or property of Outputs of
-    `size` entries."""
+    """The getter of part [start:stop] of a vector-valued field or property of Outputs."""
 
     name: str
     start: int
     stop: int
-    size: int
 
     def __call__(self, o: Outputs):
         return getattr(o, self.name)[self.start : self.stop]
@@ -41,16 +38,16 @@ class _Part(NamedTuple):
 # (column names, unit, getter) in column order
 SIGNALS: tuple[tuple[tuple[str, ...], str, object], ...] = (
     (("t",), "s", lambda o: o.t),
-    (("x", "y", "z"), "m", _Part("eta", 0, 3, 6)),
-    (("phi", "theta", "psi"), "rad", _Part("eta", 3, 6, 6)),
-    (("u", "v", "w"), "m/s", _Part("nu", 0, 3, 6)),
-    (("p", "q", "r"), "rad/s", _Part("nu", 3, 6, 6)),
+    (("x", "y", "z"), "m", _Part("eta", 0, 3)),
+    (("phi", "theta", "psi"), "rad", _Part("eta", 3, 6)),
+    (("u", "v", "w"), "m/s", _Part("nu", 0, 3)),
+    (("p", "q", "r"), "rad/s", _Part("nu", 3, 6)),
     (tuple(f"diver_{a}" for a in _XYZ), "m", lambda o: o.diver_p),
     (tuple(f"diver_v{a}" for a in _XYZ), "m/s", lambda o: o.diver_v),
     (tuple(f"diver_hat_{a}" for a in _XYZ), "m", lambda o: o.diver_p_hat),
     (tuple(f"diver_hat_v{a}" for a in _XYZ), "m/s", lambda o: o.diver_v_hat),
-    (tuple(f"diver_var_{a}" for a in _XYZ), "m^2", _Part("diver_var", 0, 3, 6)),
-    (tuple(f"diver_var_v{a}" for a in _XYZ), "m^2/s^2", _Part("diver_var", 3, 6, 6)),
+    (tuple(f"diver_var_{a}" for a in _XYZ), "m^2", _Part("diver_var", 0, 3)),
+    (tuple(f"diver_var_v{a}" for a in _XYZ), "m^2/s^2", _Part("diver_var", 3, 6)),
     (tuple(f"p_d_{a}" for a in _XYZ), "m", lambda o: o.p_d),
     (tuple(f"p_d_site_{a}" for a in _XYZ), "m", lambda o: o.p_d_site),
     (("gamma", "gamma_d", "gamma_tilde"), "rad", lambda o: (o.gamma, o.gamma_d, o.gamma_tilde)),
@@ -59,10 +56,10 @@ SIGNALS: tuple[tuple[tuple[str, ...], str, object], ...] = (
     (("attitude_error", "psi_ref"), "rad", lambda o: (o.attitude_error, o.psi_ref)),
     (("psi_t",), "rad", lambda o: o.target_heading),
     (("v_theta",), "1", lambda o: o.v_theta),
-    (("u_d", "v_d", "w_d"), "m/s", _Part("nu_d", 0, 3, 6)),
-    (("p_ref", "q_ref", "r_ref"), "rad/s", _Part("nu_d", 3, 6, 6)),
-    (("tau_X", "tau_Y", "tau_Z"), "N", _Part("tau", 0, 3, 6)),
-    (("tau_K", "tau_M", "tau_N"), "N m", _Part("tau", 3, 6, 6)),
+    (("u_d", "v_d", "w_d"), "m/s", _Part("nu_d", 0, 3)),
+    (("p_ref", "q_ref", "r_ref"), "rad/s", _Part("nu_d", 3, 6)),
+    (("tau_X", "tau_Y", "tau_Z"), "N", _Part("tau", 0, 3)),
+    (("tau_K", "tau_M", "tau_N"), "N m", _Part("tau", 3, 6)),
     (tuple(f"thrust_{i}" for i in range(1, 9)), "N", lambda o: o.thrust),
     (("saturation",), "1", lambda o: o.saturation),
     (("saturated_steps",), "count", lambda o: o.saturated_steps),
@@ -112,14 +109,7 @@ def _slots() -> tuple[tuple[slice | int, object], ...]:
             slots[-1] = (slice(prev[0].start, last + 1), prev[1]._replace(stop=get.stop))
         else:
             slots.append((first if len(names) == 1 else slice(first, last + 1), get))
-    return tuple((where, _whole(get)) for where, get in slots)
-
-
-def _whole(get: object) -> object:
-    """A getter of a whole vector for a slot that spans all of it."""
-    if isinstance(get, _Part) and get.start == 0 and get.stop == get.size:
-        return operator.attrgetter(get.name)
-    return get
+    return tuple(slots)
 
 
 _SLOTS = _slots()
